@@ -1,0 +1,52 @@
+# Parameters of the pipeline. Each stage reads its own section plus the shared
+# top-level keys; `python -m pipeline.params` validates this file.
+seed: 0            # master seed: sample city, tie-breaking jitter, PPO
+alpha: 10.0        # weight of EVMT against passenger queue in the PPO reward
+borough: Manhattan # borough whose zones form the network
+
+data:
+  source: sample   # sample (offline sample city) | tlc (download) | local (files below)
+  year: 2019
+  month: 12
+  sample_rows: 6896317   # rows of the sample city's month (the paper's December 2019)
+  urls:
+    trips: "https://d37ci6vzurychx.cloudfront.net/trip-data/yellow_tripdata_{year:04d}-{month:02d}.parquet"
+    zones: "https://d37ci6vzurychx.cloudfront.net/misc/taxi_zones.zip"
+    lookup: "https://d37ci6vzurychx.cloudfront.net/misc/taxi_zone_lookup.csv"
+  http:
+    connect_timeout_s: 10.0
+    read_timeout_s: 60.0
+    retries: 4
+    backoff_s: 2.0
+  local:
+    trips: null    # a TLC yellow trips parquet
+    zones: null    # a taxi-zone shapefile (.shp) or its zip
+    lookup: null   # the taxi-zone lookup CSV
+
+clean:
+  window: ["08:00", "09:00"]       # pickup time of day, start inclusive, end exclusive
+  trip_time_s: [60, 7200]          # inclusive
+  distance_mi: [0.1, 20.0]         # inclusive
+  ratecodes: [1]
+  passengers: [1, 6]               # inclusive
+  mta_tax: [0.5]
+  improvement_surcharge: [0.3]
+  congestion_surcharge: [2.5]      # [0.0, 2.5] also admits trips without the surcharge
+  holiday_cutoff: "2019-12-22"     # keep pickups strictly before this date
+  weekdays: [0, 1, 2, 3, 4]        # Monday = 0
+
+zones:
+  metric_crs: "EPSG:2263"          # planar CRS in which centroids are computed
+
+fit:
+  top_zones: 20
+  min_arrivals: 50                 # fewer interarrivals than this: flagged, not tested
+  jitter_ties: true                # spread same-second pickups uniformly within their second
+
+model:
+  speed_mph: 10.0
+  distance: haversine              # haversine (great-circle) | paper (the paper's lat/lon-swapped haversine)
+  travel_time: speed               # speed (distance / speed_mph) | observed (mean trip time)
+
+report:
+  qq_zones: [236, 231, 211]        # the paper's high / medium / low demand examples

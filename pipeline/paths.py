@@ -1,0 +1,30 @@
+"""Where each stage reads and writes, relative to the repository root.
+
+``dvc.yaml`` lists the same paths; keeping them here means code and tests agree.
+"""
+
+from pathlib import Path
+
+RAW_DIR = Path("data/raw")
+RAW_TRIPS = RAW_DIR / "trips.parquet"          # TLC yellow trips, one month
+RAW_ZONES = RAW_DIR / "taxi_zones.zip"         # TLC taxi-zone shapefile, zipped
+RAW_LOOKUP = RAW_DIR / "taxi_zone_lookup.csv"  # LocationID -> Borough, Zone, service_zone
+RAW_MANIFEST = RAW_DIR / "manifest.json"       # source, month, checksums of the three files
+
+CLEAN_TRIPS = Path("data/clean/trips.parquet")  # the modelling set: clean weekday window trips
+FUNNEL = Path("results/clean/funnel.json")      # rows left after each cleaning step
+DAILY_COUNTS = Path("results/clean/daily_counts.csv")  # clean window trips per date (all days)
+
+ZONES_TABLE = Path("data/zones/zones.csv")      # borough zones: centroid, component flag
+ZONES_SUMMARY = Path("results/zones/summary.json")
+ZONES_MAP = Path("results/zones/zone_map.svg")
+
+FIT_DIR = Path("results/fit")
+FIT_ZONES = FIT_DIR / "zones.csv"               # per-zone rate, tests, dispersion, flags
+FIT_DAILY = FIT_DIR / "daily_means.csv"         # per zone and weekday: arrivals, mean interarrival
+FIT_QQ = FIT_DIR / "qq.csv"                     # per zone: empirical vs exponential quantiles
+FIT_SELECTED = FIT_DIR / "selected_zones.json"  # the top zones by demand, in demand order
+
+MODEL_DIR = Path("data/model")                  # the calibrated demand model (see pipeline.demand)
+
+FITS_REPORT = Path("reports/fits.html")
