@@ -1,0 +1,20 @@
+"""Shared test helpers: where the optional real-data fixtures live, and skip markers."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared"
+REAL_DIR = SHARED / "data" / "real"
+PAPER_DIR = REPO / "pipeline" / "paperdata"
+
+requires_real = pytest.mark.skipif(
+    not REAL_DIR.is_dir(), reason=f"real TLC fixtures not present at {REAL_DIR} (fresh clone without ../shared)"
+)
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+requires_chromium = pytest.mark.skipif(CHROMIUM is None, reason="headless Chromium not installed (apt install chromium)")
