@@ -83,7 +83,16 @@ def write_json(path: str | Path, obj: object) -> None:
 
 
 def read_json(path: str | Path) -> object:
-    return json.loads(Path(path).read_text())
+    """Parse a JSON file; a missing or malformed file is a PipelineError naming it."""
+    from pipeline.errors import PipelineError
+
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise PipelineError(f"{path}: file not found (run the stage that writes it first)") from None
+    except json.JSONDecodeError as exc:
+        raise PipelineError(f"{path}: not valid JSON: {exc}") from None
 
 
 def write_matrix_csv(path: str | Path, ids: Sequence[int], matrix: np.ndarray, fmt: str = "{:.6g}") -> None:

@@ -1,0 +1,127 @@
+# The pipeline: TLC trips -> calibrated demand model -> simulator evaluation -> reports.
+# Each stage is `python -m <package>.<stage>` and reads its own params.yaml section
+# plus the shared top-level keys it names here.
+stages:
+  download:
+    cmd: python -m pipeline.download
+    deps:
+      - pipeline/download.py
+      - pipeline/http.py
+      - pipeline/samplecity.py
+      - pipeline/geo.py
+      - pipeline/paperdata
+      - pipeline/params.py
+      - pipeline/io.py
+    params:
+      - seed
+      - data.source
+      - data.year
+      - data.month
+      - data.sample_rows
+      - data.urls
+      - data.local
+    outs:
+      - data/raw
+
+  clean:
+    cmd: python -m pipeline.clean
+    deps:
+      - pipeline/clean.py
+      - pipeline/tlc.py
+      - pipeline/params.py
+      - pipeline/io.py
+      - data/raw/trips.parquet
+      - data/raw/taxi_zone_lookup.csv
+      - data/raw/manifest.json
+    params:
+      - borough
+      - clean
+    outs:
+      - data/clean/trips.parquet
+      - results/clean/funnel.json:
+          cache: false
+      - results/clean/daily_counts.csv:
+          cache: false
+
+  zones:
+    cmd: python -m pipeline.zones
+    deps:
+      - pipeline/zones.py
+      - pipeline/tlc.py
+      - pipeline/params.py
+      - pipeline/io.py
+      - reports/figures.py
+      - data/raw/taxi_zones.zip
+      - data/raw/taxi_zone_lookup.csv
+    params:
+      - borough
+      - zones
+    outs:
+      - data/zones/zones.csv:
+          cache: false
+      - results/zones/summary.json:
+          cache: false
+      - results/zones/zone_map.svg:
+          cache: false
+
+  fit:
+    cmd: python -m pipeline.fit
+    deps:
+      - pipeline/fit.py
+      - pipeline/params.py
+      - pipeline/io.py
+      - data/clean/trips.parquet
+      - results/clean/funnel.json
+      - data/zones/zones.csv
+    params:
+      - seed
+      - fit
+    outs:
+      - results/fit/zones.csv:
+          cache: false
+      - results/fit/daily_means.csv:
+          cache: false
+      - results/fit/qq.csv
+      - results/fit/selected_zones.json:
+          cache: false
+
+  demand:
+    cmd: python -m pipeline.demand
+    deps:
+      - pipeline/demand.py
+      - pipeline/geo.py
+      - pipeline/params.py
+      - pipeline/io.py
+      - data/raw/manifest.json
+      - data/clean/trips.parquet
+      - data/zones/zones.csv
+      - results/fit/selected_zones.json
+    params:
+      - model
+    outs:
+      - data/model:
+          cache: false
+
+  report_fits:
+    cmd: python -m pipeline.report_fits
+    deps:
+      - pipeline/report_fits.py
+      - reports/html.py
+      - reports/figures.py
+      - reports/templates/base.html.j2
+      - reports/templates/fits.html.j2
+      - pipeline/paperdata
+      - results/clean/funnel.json
+      - results/clean/daily_counts.csv
+      - results/zones/summary.json
+      - results/zones/zone_map.svg
+      - results/fit/zones.csv
+      - results/fit/daily_means.csv
+      - results/fit/qq.csv
+      - results/fit/selected_zones.json
+      - data/model
+    params:
+      - report
+    outs:
+      - reports/fits.html:
+          cache: false

@@ -1,0 +1,188 @@
+"""Stage ``demand``: the calibrated demand model of the selected zones.
+
+Writes ``data/model/`` for the simulator, matrices in the selected zones' order
+of ascending LocationID (the order of the paper's distance table):
+
+``arrival_rate_per_s.csv``   lambda_ij, passengers per second from i to j:
+                             N_ij / (D * W), the Poisson MLE from N_ij weekday
+                             window trips over D weekdays of W seconds each
+``mean_interarrival_s.csv``  1 / lambda_ij, the paper's first matrix (``inf`` where
+                             no trip was observed)
+``mean_trip_time_s.csv``     mean observed trip time i -> j, the paper's second
+                             matrix (empty where no trip was observed)
+``distance_miles.csv``       d_ij, great-circle miles between zone centroids
+                             (``model.distance: paper`` instead reproduces the
+                             paper's computation with latitude and longitude swapped)
+``travel_time_s.csv``        t_ij in whole seconds: d_ij at ``model.speed_mph``
+                             (default, as the paper) or the observed mean trip time
+                             (``model.travel_time: observed``; pairs never observed
+                             fall back to distance / speed and are counted)
+``zones.csv``                LocationID, name, lat, lon, pickups
+``model.json``               provenance: source, month, window, days, units, counts,
+                             the handling of empty pairs and input checksums
+
+OD pairs with no observed trip get lambda_ij = 0: a pair never seen in D weekday
+windows has a rate too small to matter, and inventing one would be a guess.
+Intrazonal trips (i == j) are counted in ``model.json`` but lambda_ii = 0, as in
+the paper's model. Travel times off the diagonal are at least one second.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import polars as pl
+
+from pipeline import params as params_mod
+from pipeline import paths
+from pipeline.errors import PipelineError, run_main
+from pipeline.geo import distance_matrix_miles, paper_distance_miles
+from pipeline.io import atomic_outputs, read_json, sha256_file, write_json, write_matrix_csv
+from pipeline.params import ModelParams
+
+MODEL_FILES = (
+    "arrival_rate_per_s.csv", "mean_interarrival_s.csv", "mean_trip_time_s.csv",
+    "distance_miles.csv", "travel_time_s.csv", "zones.csv", "model.json",
+)
+EPISODE_S = 36_000  # the paper's 10-hour test episode, for the expected-arrivals figure
+
+
+def od_matrices(trips: pl.DataFrame, ids: list[int]) -> tuple[np.ndarray, np.ndarray]:
+    """Trip counts N_ij and mean trip times (NaN where N_ij = 0) among ``ids``."""
+    index = {z: k for k, z in enumerate(ids)}
+    od = (
+        trips.filter(pl.col("PULocationID").is_in(ids) & pl.col("DOLocationID").is_in(ids))
+        .group_by("PULocationID", "DOLocationID")
+        .agg(pl.len().alias("n"), pl.col("trip_time_s").mean().alias("mean_s"))
+    )
+    n = len(ids)
+    counts = np.zeros((n, n))
+    mean_s = np.full((n, n), np.nan)
+    for o, d, c, m in od.iter_rows():
+        counts[index[o], index[d]] = c
+        mean_s[index[o], index[d]] = m
+    return counts, mean_s
+
+
+def distances(lat: np.ndarray, lon: np.ndarray, kind: str) -> np.ndarray:
+    if kind == "paper":
+        return paper_distance_miles(lat, lon)
+    return distance_matrix_miles(lat, lon)
+
+
+def travel_times(d: np.ndarray, mean_trip_s: np.ndarray, p: ModelParams) -> tuple[np.ndarray, int]:
+    """t_ij in whole seconds, and how many off-diagonal pairs fell back to distance / speed."""
+    by_speed = d / p.speed_mph * 3600.0
+    t = by_speed
+    fallback = 0
+    if p.travel_time == "observed":
+        missing = np.isnan(mean_trip_s)
+        np.fill_diagonal(missing, False)
+        fallback = int(missing.sum())
+        t = np.where(np.isnan(mean_trip_s), by_speed, mean_trip_s)
+    t = np.rint(t).astype(np.int64)
+    off = ~np.eye(len(d), dtype=bool)
+    t[off] = np.maximum(t[off], 1)
+    np.fill_diagonal(t, 0)
+    return t, fallback
+
+
+def build(trips: pl.DataFrame, zones: pl.DataFrame, selection: dict, p: ModelParams) -> dict:
+    ids = sorted(selection["zones"])
+    table = zones.filter(pl.col("LocationID").is_in(ids)).sort("LocationID")
+    if table.height != len(ids):
+        missing = sorted(set(ids) - set(table["LocationID"].to_list()))
+        raise PipelineError(f"{paths.ZONES_TABLE}: selected zones {missing} are missing")
+    days = selection["days"]
+    window_s = selection["window_s"]
+    exposure_s = len(days) * window_s
+    counts, mean_trip = od_matrices(trips, ids)
+    intrazonal = int(np.trace(counts))
+    np.fill_diagonal(counts, 0)
+    rate = counts / exposure_s
+    with np.errstate(divide="ignore"):
+        interarrival = np.where(rate > 0, 1.0 / np.where(rate > 0, rate, 1.0), np.inf)
+    np.fill_diagonal(interarrival, np.inf)
+    lat, lon = table["lat"].to_numpy(), table["lon"].to_numpy()
+    d = distances(lat, lon, p.distance)
+    np.fill_diagonal(d, 0.0)
+    t, fallback = travel_times(d, mean_trip, p)
+    pickups = dict(zip(selection["zones"], selection["pickups"]))
+    zone_out = table.select(
+        "LocationID", pl.col("zone").alias("name"), "lat", "lon",
+        pl.col("LocationID").replace_strict(pickups, return_dtype=pl.Int64).alias("pickups"),
+    )
+    off = ~np.eye(len(ids), dtype=bool)
+    info = {
+        "zones": ids,
+        "days": days,
+        "window": selection["window"],
+        "window_s": window_s,
+        "exposure_s": exposure_s,
+        "trips_between_zones": int(counts.sum()),
+        "intrazonal_trips_dropped": intrazonal,
+        "od_pairs": int(off.sum()),
+        "od_pairs_without_trips": int((counts[off] == 0).sum()),
+        "empty_pairs": "lambda_ij = 0, mean interarrival inf, mean trip time empty",
+        "expected_arrivals_per_10h": round(float(rate.sum() * EPISODE_S), 1),
+        "speed_mph": p.speed_mph,
+        "distance": p.distance,
+        "distance_note": (
+            "great-circle miles between zone centroids" if p.distance == "haversine"
+            else "the paper's computation: haversine with latitude and longitude swapped (for comparison only)"
+        ),
+        "travel_time": p.travel_time,
+        "travel_time_fallback_pairs": fallback,
+        "max_travel_time_s": int(t.max()),
+        "units": {
+            "arrival_rate_per_s": "passengers per second", "mean_interarrival_s": "seconds",
+            "mean_trip_time_s": "seconds", "distance_miles": "miles", "travel_time_s": "whole seconds",
+        },
+    }
+    return {"ids": ids, "rate": rate, "interarrival": interarrival, "mean_trip": mean_trip,
+            "distance": d, "travel_time": t, "zones": zone_out, "info": info}
+
+
+def write_model(model: dict, out_dir, provenance: dict) -> None:
+    ids = model["ids"]
+    targets = [out_dir / name for name in MODEL_FILES]
+    with atomic_outputs(*targets) as tmp:
+        f = dict(zip(MODEL_FILES, tmp))
+        write_matrix_csv(f["arrival_rate_per_s.csv"], ids, model["rate"], "{:.9g}")
+        write_matrix_csv(f["mean_interarrival_s.csv"], ids, model["interarrival"], "{:.6g}")
+        write_matrix_csv(f["mean_trip_time_s.csv"], ids, model["mean_trip"], "{:.1f}")
+        write_matrix_csv(f["distance_miles.csv"], ids, model["distance"], "{:.4f}")
+        write_matrix_csv(f["travel_time_s.csv"], ids, model["travel_time"], "{:.0f}")
+        model["zones"].write_csv(f["zones.csv"])
+        write_json(f["model.json"], {**provenance, **model["info"]})
+
+
+def main() -> None:
+    params = params_mod.load()
+    manifest = read_json(paths.RAW_MANIFEST)
+    selection = read_json(paths.FIT_SELECTED)
+    trips = pl.read_parquet(paths.CLEAN_TRIPS)
+    zones = pl.read_csv(paths.ZONES_TABLE)
+    model = build(trips, zones, selection, params.model)
+    provenance = {
+        "source": manifest.get("source"),
+        "month": f"{manifest['year']}-{manifest['month']:02d}",
+        "inputs": {
+            str(paths.CLEAN_TRIPS): sha256_file(paths.CLEAN_TRIPS),
+            str(paths.ZONES_TABLE): sha256_file(paths.ZONES_TABLE),
+            str(paths.FIT_SELECTED): sha256_file(paths.FIT_SELECTED),
+            "raw": {k: v.get("sha256") for k, v in manifest.get("files", {}).items()},
+        },
+    }
+    write_model(model, paths.MODEL_DIR, provenance)
+    info = model["info"]
+    print(
+        f"{len(model['ids'])} zones, {info['trips_between_zones']:,} trips over {len(info['days'])} days: "
+        f"{info['expected_arrivals_per_10h']:,} expected arrivals per 10 h",
+        file=sys.stderr,
+    )
+
+
+if __name__ == "__main__":
+    run_main(main)

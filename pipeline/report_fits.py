@@ -1,0 +1,294 @@
+"""Stage ``report_fits``: ``reports/fits.html``, the data half of the paper, ours beside theirs.
+
+One self-contained HTML file (inline SVG and base64 PNG, no network): the cleaning
+funnel beside the paper's counts, the histogram of trip dates, the zone map, the
+demand table beside the paper's, QQ plots for the paper's example zones and for
+every selected zone, the goodness-of-fit table, per-day means, and heatmaps of
+the demand model's matrices with our distances against the paper's table.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+
+from pipeline import params as params_mod
+from pipeline import paths
+from pipeline.errors import run_main
+from pipeline.geo import distance_matrix_miles, paper_distance_miles
+from pipeline.io import atomic_outputs, read_json, read_matrix_csv
+from reports.figures import OURS_COLOR, PAPER_COLOR, new_figure, png_data_uri, svg_text
+from reports.html import inline_svg, render
+
+PAPER = Path(__file__).with_name("paperdata")
+FUNNEL_LABELS = {
+    "raw": "all trips of the month",
+    "window": "pickup in the time window",
+    "manhattan": "pickup and dropoff in the borough",
+    "clean": "passes all cleaning filters",
+    "before_holiday": "pickup before the holiday cut-off",
+    "weekdays": "weekdays only (the modelling set)",
+}
+
+
+def paper_funnel() -> list[int]:
+    return pl.read_csv(PAPER / "cleaning_funnel_dec2019.csv")["rows_remaining"].to_list()
+
+
+def paper_demand() -> pl.DataFrame:
+    return pl.read_csv(PAPER / "zone_demand_8to9am_weekdays_dec1to21_2019.csv").rename({"pickups": "paper_pickups"})
+
+
+def paper_distances() -> tuple[list[int], np.ndarray]:
+    df = pl.read_csv(PAPER / "distance_miles_20_zones.csv")
+    return [int(c) for c in df.columns[1:]], df.drop("origin").to_numpy()
+
+
+# ----------------------------------------------------------------------------- figures
+def funnel_figure(steps: list[dict], paper: list[int]) -> str:
+    fig, ax = new_figure(figsize=(7, 2.8))
+    names = [s["name"] for s in steps][::-1]
+    ours = [s["rows"] for s in steps][::-1]
+    y = np.arange(len(names))
+    pap = (paper + [np.nan] * len(steps))[: len(steps)][::-1]
+    ax.barh(y + 0.2, ours, height=0.38, color=OURS_COLOR, label="ours")
+    ax.barh(y - 0.2, pap, height=0.38, color=PAPER_COLOR, label="paper")
+    ax.set_yticks(y, names)
+    ax.set_xscale("log")
+    ax.set_xlabel("rows remaining (log scale)")
+    ax.legend(frameon=False, loc="lower right")
+    return svg_text(fig)
+
+
+def dates_figure(daily: pl.DataFrame, weekdays: list[int]) -> str:
+    fig, ax = new_figure(figsize=(7, 2.6))
+    dates = daily["date"].to_list()
+    colors = [
+        "#c9c9c9" if not b else (OURS_COLOR if d.weekday() in weekdays else "#8fb3d3")
+        for d, b in zip(dates, daily["before_holiday"].to_list())
+    ]
+    ax.bar(range(len(dates)), daily["rows"].to_list(), color=colors)
+    ax.set_xticks(range(len(dates)), [f"{d.day}\n{d.strftime('%a')[:2]}" for d in dates], fontsize=6)
+    ax.set_ylabel("clean trips in the window")
+    ax.set_title("dark: modelling weekdays; light: weekend; grey: dropped (holiday season)", fontsize=7)
+    return svg_text(fig)
+
+
+def demand_figure(table: pl.DataFrame) -> str:
+    both = table.filter(pl.col("paper_pickups").is_not_null() & (pl.col("pickups") > 0))
+    fig, ax = new_figure(figsize=(4.2, 4))
+    x, y = both["paper_pickups"].to_numpy(), both["pickups"].to_numpy()
+    lim = [max(1, min(x.min(), y.min()) * 0.8), max(x.max(), y.max()) * 1.2]
+    ax.plot(lim, lim, color=PAPER_COLOR, lw=0.8)
+    ax.scatter(x, y, s=9, color=OURS_COLOR)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("paper: pickups 8-9 AM, weekdays 1-21 Dec")
+    ax.set_ylabel("ours")
+    return svg_text(fig)
+
+
+def qq_figure(qq: pl.DataFrame, zone: int, title: str) -> str:
+    z = qq.filter(pl.col("LocationID") == zone)
+    fig, axes = new_figure(figsize=(7.5, 3.4), ncols=2)
+    pooled = z.filter(pl.col("date") == "")
+    ax = axes[0]
+    top = float(max(pooled["exponential_s"].max(), pooled["empirical_s"].max()))
+    ax.plot([0, top], [0, top], color=PAPER_COLOR, lw=0.8)
+    ax.scatter(pooled["exponential_s"], pooled["empirical_s"], s=4, color=OURS_COLOR)
+    ax.set_xlabel("exponential quantile (s)")
+    ax.set_ylabel("observed interarrival quantile (s)")
+    ax.set_title(f"{title}: all weekdays pooled", fontsize=8)
+    ax = axes[1]
+    days = sorted(d for d in z["date"].unique().to_list() if d)
+    cmap = __import__("matplotlib").colormaps["viridis"]
+    top = 0.0
+    for k, d in enumerate(days):
+        g = z.filter(pl.col("date") == d)
+        ax.plot(g["exponential_s"], g["empirical_s"], lw=0.8, color=cmap(k / max(1, len(days) - 1)),
+                label=d[5:] if k in (0, len(days) - 1) else None)
+        top = max(top, float(g["exponential_s"].max()), float(g["empirical_s"].max()))
+    ax.plot([0, top], [0, top], color=PAPER_COLOR, lw=0.8, ls="--")
+    ax.set_xlabel("exponential quantile (s), each day's own mean")
+    ax.set_title("each weekday separately (colour: date)", fontsize=8)
+    if days:
+        ax.legend(frameon=False, fontsize=6)
+    return svg_text(fig)
+
+
+def qq_grid(qq: pl.DataFrame, zones: list[int]) -> str:
+    cols = 5
+    rows = int(np.ceil(len(zones) / cols))
+    fig, axes = new_figure(figsize=(10, 2.1 * rows), nrows=rows, ncols=cols, squeeze=False)
+    for ax, zone in zip(axes.flat, zones):
+        g = qq.filter((pl.col("LocationID") == zone) & (pl.col("date") == ""))
+        if g.is_empty():
+            ax.set_title(f"{zone}: too few", fontsize=7)
+            continue
+        top = float(max(g["exponential_s"].max(), g["empirical_s"].max()))
+        ax.plot([0, top], [0, top], color=PAPER_COLOR, lw=0.7)
+        ax.scatter(g["exponential_s"], g["empirical_s"], s=2, color=OURS_COLOR)
+        ax.set_title(f"zone {zone}", fontsize=7)
+        ax.tick_params(labelsize=5)
+    for ax in list(axes.flat)[len(zones):]:
+        ax.set_axis_off()
+    fig.supxlabel("exponential quantile (s)", fontsize=7)
+    fig.supylabel("observed quantile (s)", fontsize=7)
+    fig.tight_layout()
+    return png_data_uri(fig)
+
+
+def daily_means_figure(daily: pl.DataFrame, zones: list[int]) -> str:
+    fig, ax = new_figure(figsize=(7, 2.8))
+    for zone, marker in zip(zones, "os^DvP"):
+        g = daily.filter(pl.col("LocationID") == zone).sort("date")
+        if g.is_empty():
+            continue
+        ax.plot(g["date"].to_list(), g["mean_interarrival_s"].to_list(), marker=marker, ms=3, lw=0.8, label=str(zone))
+    ax.set_yscale("log")
+    ax.set_ylabel("mean interarrival that day (s)")
+    ax.legend(frameon=False, fontsize=7, title="zone", title_fontsize=7)
+    fig.autofmt_xdate()
+    return svg_text(fig)
+
+
+def heatmap(matrix: np.ndarray, ids: list[int], title: str, unit: str, cmap: str = "viridis") -> str:
+    fig, ax = new_figure(figsize=(4.6, 4))
+    m = np.where(np.isfinite(matrix), matrix, np.nan)
+    im = ax.imshow(m, cmap=cmap)
+    ax.set_xticks(range(len(ids)), ids, rotation=90, fontsize=5)
+    ax.set_yticks(range(len(ids)), ids, fontsize=5)
+    ax.set_xlabel("destination j")
+    ax.set_ylabel("origin i")
+    ax.set_title(title, fontsize=8)
+    fig.colorbar(im, ax=ax, shrink=0.8, label=unit)
+    return png_data_uri(fig)
+
+
+def distance_scatter(ours: np.ndarray, paper: np.ndarray) -> str:
+    fig, ax = new_figure(figsize=(4.2, 4))
+    iu = np.triu_indices_from(ours, 1)
+    top = float(max(ours[iu].max(), paper[iu].max())) * 1.05
+    ax.plot([0, top], [0, top], color=PAPER_COLOR, lw=0.8)
+    ax.scatter(paper[iu], ours[iu], s=6, color=OURS_COLOR)
+    ax.set_xlabel("paper's table (miles)")
+    ax.set_ylabel("ours (miles)")
+    return svg_text(fig)
+
+
+# ------------------------------------------------------------------------------ context
+def funnel_rows(steps: list[dict], paper: list[int]) -> list[dict]:
+    rows = []
+    for k, s in enumerate(steps):
+        p = paper[k] if k < len(paper) else None
+        prev = steps[k - 1]["rows"] if k else None
+        rows.append({
+            "name": s["name"], "label": FUNNEL_LABELS.get(s["name"], ""), "rows": s["rows"], "paper": p,
+            "diff_pct": 100 * (s["rows"] - p) / p if p else None,
+            "kept_pct": 100 * s["rows"] / prev if prev else None,
+        })
+    return rows
+
+
+def demand_rows(fit_zones: pl.DataFrame) -> pl.DataFrame:
+    pap = paper_demand().with_row_index("paper_rank", offset=1)
+    return (
+        fit_zones.select("LocationID", "zone", "pickups", "rank", "selected")
+        .join(pap, on="LocationID", how="full", coalesce=True)
+        .sort(["pickups", "paper_pickups"], descending=True, nulls_last=True)
+    )
+
+
+def distance_comparison(zones: pl.DataFrame, used: str) -> dict | None:
+    """Distances between the paper's 20 zones from our centroids, against the paper's table."""
+    p_ids, p_dist = paper_distances()
+    z = zones.filter(pl.col("LocationID").is_in(p_ids))
+    if z.height != len(p_ids):
+        return None
+    z = z.sort(pl.col("LocationID").replace_strict({i: k for k, i in enumerate(p_ids)}))
+    lat, lon = z["lat"].to_numpy(), z["lon"].to_numpy()
+    iu = np.triu_indices(len(p_ids), 1)
+    out = {"used": used, "paper_heatmap": heatmap(p_dist, p_ids, "paper's distance table", "miles", "magma")}
+    for kind, d in (("haversine", distance_matrix_miles(lat, lon)), ("paper", paper_distance_miles(lat, lon))):
+        diff = d[iu] - p_dist[iu]
+        out[kind] = {
+            "figure": inline_svg(distance_scatter(d, p_dist)),
+            "max_abs": float(np.abs(diff).max()), "mean_abs": float(np.abs(diff).mean()),
+            "corr": float(np.corrcoef(d[iu], p_dist[iu])[0, 1]),
+        }
+    return out
+
+
+def build_context(p) -> dict:
+    funnel = read_json(paths.FUNNEL)
+    daily = pl.read_csv(paths.DAILY_COUNTS, try_parse_dates=True)
+    zsum = read_json(paths.ZONES_SUMMARY)
+    fit_zones = pl.read_csv(paths.FIT_ZONES)
+    fit_daily = pl.read_csv(paths.FIT_DAILY, try_parse_dates=True)
+    qq = pl.read_csv(paths.FIT_QQ, schema_overrides={"date": pl.String}).with_columns(pl.col("date").fill_null(""))
+    selection = read_json(paths.FIT_SELECTED)
+    model = read_json(paths.MODEL_DIR / "model.json")
+    mats = {name: read_matrix_csv(paths.MODEL_DIR / f"{name}.csv") for name in
+            ("arrival_rate_per_s", "mean_interarrival_s", "mean_trip_time_s", "distance_miles", "travel_time_s")}
+    ids = mats["distance_miles"][0]
+
+    with_qq = set(qq["LocationID"].unique().to_list())
+    qq_zones = [z for z in p.qq_zones if z in with_qq]
+    missing_qq = [z for z in p.qq_zones if z not in with_qq]
+    paper_steps = paper_funnel()
+    table = demand_rows(fit_zones)
+    paper_top = paper_demand().head(len(selection["zones"]))["LocationID"].to_list()
+    dist_cmp = distance_comparison(pl.read_csv(paths.ZONES_TABLE), model["distance"])
+    rate_h = mats["arrival_rate_per_s"][1] * 3600
+    tested = fit_zones.filter(pl.col("flag") == "ok")
+    sel = fit_zones.filter(pl.col("selected")).sort("rank")
+    return {
+        "title": "Demand model fits: NYC TLC yellow trips",
+        "model": model,
+        "funnel": funnel_rows(funnel["steps"], paper_steps),
+        "funnel_fig": inline_svg(funnel_figure(funnel["steps"], paper_steps)),
+        "rules": funnel["rules"],
+        "funnel_meta": funnel,
+        "dates_fig": inline_svg(dates_figure(daily, funnel["weekdays"])),
+        "zones": zsum,
+        "zone_map": inline_svg(paths.ZONES_MAP.read_text()),
+        "demand_table": table.to_dicts(),
+        "demand_fig": inline_svg(demand_figure(table)),
+        "top_match": sorted(selection["zones"]) == sorted(paper_top),
+        "selection": selection,
+        "paper_top": paper_top,
+        "qq_zones": [{"zone": z, "figure": inline_svg(qq_figure(qq, z, f"zone {z}")),
+                      "row": fit_zones.filter(pl.col("LocationID") == z).to_dicts()[0]} for z in qq_zones],
+        "missing_qq": missing_qq,
+        "qq_grid": qq_grid(qq, sel["LocationID"].to_list()),
+        "tests": fit_zones.sort("rank").to_dicts(),
+        "n_tested": tested.height,
+        "ks_reject": tested.filter(pl.col("ks_pvalue") < 0.05).height,
+        "ad_reject": tested.filter(pl.col("ad_stat") > pl.col("ad_crit_5pct")).height,
+        "daily_fig": inline_svg(daily_means_figure(fit_daily, qq_zones or sel["LocationID"].head(3).to_list())),
+        "selected": sel.to_dicts(),
+        "heatmaps": [
+            heatmap(rate_h, ids, "arrival rate λ_ij", "passengers per hour"),
+            heatmap(mats["mean_trip_time_s"][1] / 60, ids, "mean observed trip time", "minutes", "cividis"),
+            heatmap(mats["distance_miles"][1], ids, f"distance d_ij ({model['distance']})", "miles", "magma"),
+            heatmap(mats["travel_time_s"][1] / 60, ids, f"travel time t_ij ({model['travel_time']})", "minutes", "cividis"),
+        ],
+        "dist_cmp": dist_cmp,
+        "footer": f"Generated by pipeline.report_fits from {model.get('source')} data, month {model.get('month')}.",
+    }
+
+
+def main() -> None:
+    params = params_mod.load()
+    ctx = build_context(params.report)
+    html = render("fits.html.j2", **ctx)
+    with atomic_outputs(paths.FITS_REPORT) as (tmp,):
+        tmp.write_text(html)
+    print(f"wrote {paths.FITS_REPORT} ({len(html) / 1e6:.1f} MB)", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    run_main(main)

@@ -1,0 +1,145 @@
+"""Reading TLC files: the trip schema across vintages, and the zone lookup.
+
+TLC has re-published its yellow-trip files several times and the schema drifted:
+column-name case (``airport_fee`` / ``Airport_fee``, ``VendorID`` / ``vendorid``),
+integer or double ``passenger_count`` and ``RatecodeID``, nanosecond or
+microsecond timestamps, occasionally time-zone-aware timestamps. :func:`scan_trips`
+hides that: it returns a lazy frame with the canonical names and dtypes below, so
+the cleaning rules are written once.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import polars as pl
+import pyarrow.parquet as pq
+
+from pipeline.errors import PipelineError
+
+# Canonical name -> dtype of every column the pipeline uses.
+TRIP_COLUMNS: dict[str, pl.DataType] = {
+    "tpep_pickup_datetime": pl.Datetime("us"),
+    "tpep_dropoff_datetime": pl.Datetime("us"),
+    "passenger_count": pl.Float64(),
+    "trip_distance": pl.Float64(),
+    "RatecodeID": pl.Float64(),
+    "PULocationID": pl.Int64(),
+    "DOLocationID": pl.Int64(),
+    "fare_amount": pl.Float64(),
+    "mta_tax": pl.Float64(),
+    "improvement_surcharge": pl.Float64(),
+    "total_amount": pl.Float64(),
+    "congestion_surcharge": pl.Float64(),
+}
+
+LOOKUP_COLUMNS = ("LocationID", "Borough", "Zone", "service_zone")
+NYC_TZ = "America/New_York"
+
+
+def check_parquet(path: Path, what: str = "trips file") -> pq.ParquetFile:
+    """Open ``path`` as parquet or raise a PipelineError saying what is wrong."""
+    path = Path(path)
+    if not path.is_file():
+        raise PipelineError(f"{path}: {what} not found")
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        head = f.read(4)
+        f.seek(max(size - 4, 0))
+        tail = f.read(4)
+    if size < 12 or head != b"PAR1":
+        raise PipelineError(f"{path}: {what} is not a parquet file (no PAR1 header)")
+    if tail != b"PAR1":
+        raise PipelineError(f"{path}: {what} is truncated or corrupt (no PAR1 footer; {size} bytes)")
+    try:
+        return pq.ParquetFile(path)
+    except Exception as exc:  # pyarrow raises several types for a damaged footer
+        raise PipelineError(f"{path}: {what} cannot be read as parquet: {exc}") from None
+
+
+def _column_map(names: list[str], path: Path) -> dict[str, str]:
+    """Map each canonical column to the file's spelling of it (case-insensitive)."""
+    by_lower: dict[str, str] = {}
+    for name in names:
+        by_lower.setdefault(name.lower(), name)
+    found, missing = {}, []
+    for canon in TRIP_COLUMNS:
+        actual = by_lower.get(canon.lower())
+        if actual is None:
+            missing.append(canon)
+        else:
+            found[canon] = actual
+    if missing:
+        raise PipelineError(
+            f"{path}: missing required column(s) {', '.join(missing)}; "
+            f"expected the TLC yellow-trip schema (found: {', '.join(names)})"
+        )
+    return found
+
+
+def _as_datetime(col: str, dtype: pl.DataType, path: Path) -> pl.Expr:
+    expr = pl.col(col)
+    if isinstance(dtype, pl.Datetime):
+        if dtype.time_zone is not None:
+            # TLC times are local wall-clock times; keep them that way.
+            expr = expr.dt.convert_time_zone(NYC_TZ).dt.replace_time_zone(None)
+        return expr.dt.cast_time_unit("us")
+    if dtype == pl.String:
+        return expr.str.to_datetime(time_unit="us", strict=False)
+    raise PipelineError(f"{path}: column {col} has type {dtype}, expected a timestamp")
+
+
+def scan_trips(path: str | Path) -> pl.LazyFrame:
+    """Lazy frame of a TLC trips parquet with canonical names and dtypes."""
+    path = Path(path)
+    check_parquet(path)
+    schema = pl.read_parquet_schema(path)
+    cols = _column_map(list(schema), path)
+    exprs = []
+    for canon, want in TRIP_COLUMNS.items():
+        actual = cols[canon]
+        have = schema[actual]
+        if isinstance(want, pl.Datetime):
+            exprs.append(_as_datetime(actual, have, path).alias(canon))
+        elif have.is_numeric() or have == pl.Null:
+            exprs.append(pl.col(actual).cast(want).alias(canon))
+        elif have == pl.String:
+            exprs.append(pl.col(actual).str.strip_chars().cast(want, strict=False).alias(canon))
+        else:
+            raise PipelineError(f"{path}: column {actual} has type {have}, expected a number")
+    return pl.scan_parquet(path).select(exprs)
+
+
+def read_lookup(path: str | Path) -> pl.DataFrame:
+    """The taxi-zone lookup with columns LocationID (int), Borough, Zone, service_zone."""
+    path = Path(path)
+    if not path.is_file():
+        raise PipelineError(f"{path}: zone lookup not found")
+    try:
+        df = pl.read_csv(path, infer_schema=False)
+    except Exception as exc:
+        raise PipelineError(f"{path}: zone lookup is not a readable CSV: {exc}") from None
+    rename = {c: canon for c in df.columns for canon in LOOKUP_COLUMNS if c.strip().lower() == canon.lower()}
+    df = df.rename(rename)
+    missing = [c for c in LOOKUP_COLUMNS if c not in df.columns]
+    if missing:
+        raise PipelineError(
+            f"{path}: zone lookup lacks column(s) {', '.join(missing)}; expected {', '.join(LOOKUP_COLUMNS)}"
+        )
+    ids = df["LocationID"].str.strip_chars().cast(pl.Int64, strict=False)
+    if ids.null_count():
+        bad = df.filter(ids.is_null())["LocationID"].head(3).to_list()
+        raise PipelineError(f"{path}: column LocationID has non-integer values, e.g. {bad}")
+    return df.select(
+        ids.alias("LocationID"),
+        *(pl.col(c).str.strip_chars() for c in LOOKUP_COLUMNS[1:]),
+    )
+
+
+def borough_ids(lookup: pl.DataFrame, borough: str, path: str | Path) -> list[int]:
+    """LocationIDs of ``borough`` (case-insensitive), or a PipelineError if it has none."""
+    ids = lookup.filter(pl.col("Borough").str.to_lowercase() == borough.lower())["LocationID"]
+    if ids.is_empty():
+        known = sorted(set(lookup["Borough"].drop_nulls().to_list()))
+        raise PipelineError(f"{path}: no zones in borough '{borough}' (param 'borough'); boroughs present: {known}")
+    return sorted(ids.unique().to_list())

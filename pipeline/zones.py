@@ -1,0 +1,170 @@
+"""Stage ``zones``: the borough's taxi zones, their centroids and the connected network.
+
+The paper's network is Manhattan "minus some isolated zones [that] have no ground
+connection with others". We rebuild it from the shapefile: zones of ``borough``
+(membership by the zone lookup, as in ``clean``), dissolved by LocationID (the TLC
+file has several features for 56 and 103), centroids computed in the planar CRS
+``zones.metric_crs`` (US feet for EPSG:2263) and then expressed in WGS84, and the
+zone adjacency graph (two zones are adjacent when their polygons intersect). The
+largest connected component is the network; the other zones are flagged.
+
+On the official TLC shapefile this gives 64 connected Manhattan zones and three
+isolated ones (103 the Liberty/Ellis/Governor's islands, 153 Marble Hill,
+202 Roosevelt Island); the paper says 63.
+
+Outputs: ``data/zones/zones.csv`` (LocationID, zone, borough, lat, lon, x, y,
+component, in_network), ``results/zones/summary.json`` and the map
+``results/zones/zone_map.svg``.
+"""
+
+from __future__ import annotations
+
+import sys
+import zipfile
+from pathlib import Path
+
+import geopandas as gpd
+import numpy as np
+import polars as pl
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+from pipeline import params as params_mod
+from pipeline import paths
+from pipeline.errors import PipelineError, run_main
+from pipeline.io import atomic_outputs, write_json
+from pipeline.tlc import borough_ids, read_lookup
+
+PAPER_NETWORK_ZONES = 63
+
+
+def read_zone_file(path: str | Path) -> gpd.GeoDataFrame:
+    """Read a TLC zone shapefile (or a zip of one) with a ``LocationID`` column."""
+    path = Path(path)
+    if not path.is_file():
+        raise PipelineError(f"{path}: zone file not found")
+    if path.suffix.lower() == ".zip":
+        try:
+            with zipfile.ZipFile(path) as z:
+                shps = [n for n in z.namelist() if n.lower().endswith(".shp")]
+        except zipfile.BadZipFile:
+            raise PipelineError(f"{path}: zone file is not a valid zip archive") from None
+        if len(shps) != 1:
+            raise PipelineError(f"{path}: expected exactly one .shp inside the zip, found {shps or 'none'}")
+        source = f"zip://{path.resolve()}!{shps[0]}"
+    else:
+        source = str(path)
+    try:
+        gdf = gpd.read_file(source, engine="pyogrio")
+    except Exception as exc:  # pyogrio/GDAL errors carry the useful text
+        raise PipelineError(f"{path}: cannot read the zone shapefile: {exc}") from None
+    cols = {c.lower(): c for c in gdf.columns}
+    if "locationid" not in cols:
+        raise PipelineError(f"{path}: zone file has no LocationID column (columns: {', '.join(gdf.columns)})")
+    gdf = gdf.rename(columns={cols["locationid"]: "LocationID"})
+    if gdf.crs is None:
+        raise PipelineError(f"{path}: zone file has no coordinate reference system (.prj missing?)")
+    gdf["LocationID"] = gdf["LocationID"].astype("int64")
+    return gdf[["LocationID", "geometry"]]
+
+
+def adjacency_components(geoms: gpd.GeoSeries) -> np.ndarray:
+    """Label of the connected component of each geometry (adjacent = intersecting)."""
+    left, right = geoms.sindex.query(geoms, predicate="intersects")
+    n = len(geoms)
+    graph = coo_matrix((np.ones(len(left)), (left, right)), shape=(n, n))
+    _, labels = connected_components(graph, directed=False)
+    return labels
+
+
+def build(zone_path, lookup_path, borough: str, metric_crs: str) -> tuple[pl.DataFrame, dict, gpd.GeoDataFrame]:
+    lookup = read_lookup(lookup_path)
+    ids = borough_ids(lookup, borough, lookup_path)
+    gdf = read_zone_file(zone_path)
+    gdf = gdf[gdf["LocationID"].isin(ids)]
+    if gdf.empty:
+        raise PipelineError(
+            f"{zone_path}: no shapes for the {len(ids)} zones of borough '{borough}' in {lookup_path}"
+        )
+    try:
+        gdf = gdf.to_crs(metric_crs)
+    except Exception as exc:
+        raise PipelineError(f"zones.metric_crs: cannot project to {metric_crs!r}: {exc}") from None
+    zones = gdf.dissolve(by="LocationID", sort=True).reset_index()
+    zones["geometry"] = zones.geometry.make_valid()
+    cent = zones.geometry.centroid
+    cent_ll = cent.to_crs("EPSG:4326")
+    labels = adjacency_components(zones.geometry)
+    sizes = np.bincount(labels)
+    main = int(np.argmax(sizes))
+    # Renumber components by decreasing size (ties: smallest LocationID first) for stable output.
+    order = sorted(range(len(sizes)), key=lambda c: (-sizes[c], int(zones["LocationID"][labels == c].min())))
+    rank = np.empty(len(sizes), dtype=int)
+    rank[order] = np.arange(len(sizes))
+    names = dict(zip(lookup["LocationID"].to_list(), lookup["Zone"].to_list()))
+    table = pl.DataFrame(
+        {
+            "LocationID": zones["LocationID"].to_numpy().astype(np.int64),
+            "zone": [names.get(int(i), "") for i in zones["LocationID"]],
+            "borough": borough,
+            "lat": cent_ll.y.to_numpy().round(7),
+            "lon": cent_ll.x.to_numpy().round(7),
+            "x": cent.x.to_numpy().round(2),
+            "y": cent.y.to_numpy().round(2),
+            "component": rank[labels].astype(np.int64),
+            "in_network": labels == main,
+        }
+    )
+    no_shape = sorted(set(ids) - set(table["LocationID"].to_list()))
+    isolated = table.filter(~pl.col("in_network"))["LocationID"].to_list()
+    summary = {
+        "borough": borough,
+        "lookup_zones": len(ids),
+        "zones_with_shape": table.height,
+        "lookup_zones_without_shape": no_shape,
+        "components": [int(sizes[c]) for c in order],
+        "network_zones": int(sizes[main]),
+        "outside_network": isolated,
+        "paper_network_zones": PAPER_NETWORK_ZONES,
+        "metric_crs": metric_crs,
+    }
+    zones["in_network"] = labels == main
+    return table, summary, zones
+
+
+def zone_map(zones: gpd.GeoDataFrame, path: Path) -> None:
+    """A map of the zones: network zones shaded, isolated ones hatched, IDs at centroids."""
+    from reports.figures import new_figure, save_svg
+
+    fig, ax = new_figure(figsize=(5.5, 8))
+    simple = zones.geometry.simplify(60)
+    gpd.GeoSeries(simple[zones["in_network"]]).plot(ax=ax, color="#cfe3f3", edgecolor="#3b6e98", linewidth=0.4)
+    if (~zones["in_network"]).any():
+        gpd.GeoSeries(simple[~zones["in_network"]]).plot(
+            ax=ax, color="#f3d9cf", edgecolor="#a0522d", linewidth=0.4, hatch="///"
+        )
+    c = zones.geometry.centroid
+    for x, y, i in zip(c.x, c.y, zones["LocationID"]):
+        ax.annotate(str(i), (x, y), ha="center", va="center", fontsize=4.5)
+    ax.set_axis_off()
+    ax.set_aspect("equal")
+    ax.set_title("Taxi zones: connected network (blue), isolated (hatched)", fontsize=9)
+    save_svg(fig, path)
+
+
+def main() -> None:
+    params = params_mod.load()
+    table, summary, zones = build(paths.RAW_ZONES, paths.RAW_LOOKUP, params.borough, params.zones.metric_crs)
+    with atomic_outputs(paths.ZONES_TABLE, paths.ZONES_SUMMARY, paths.ZONES_MAP) as (t_table, t_sum, t_map):
+        table.write_csv(t_table)
+        write_json(t_sum, summary)
+        zone_map(zones, t_map)
+    print(
+        f"{summary['network_zones']} connected {params.borough} zones; outside the network: "
+        f"{summary['outside_network']}",
+        file=sys.stderr,
+    )
+
+
+if __name__ == "__main__":
+    run_main(main)
