@@ -1,0 +1,100 @@
+"""params.yaml validation and atomic outputs."""
+
+from __future__ import annotations
+
+import copy
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import yaml
+
+from pipeline import params
+from pipeline.errors import PipelineError
+from pipeline.io import atomic_outputs, read_matrix_csv, write_matrix_csv
+from tests.helpers import REPO
+
+RAW = yaml.safe_load((REPO / "params.yaml").read_text())
+
+
+def with_change(path: str, value):
+    raw = copy.deepcopy(RAW)
+    node = raw
+    *parents, last = path.split(".")
+    for key in parents:
+        node = node[key]
+    node[last] = value
+    return raw
+
+
+def test_repository_params_are_valid():
+    p = params.load(REPO / "params.yaml")
+    assert p.data.source == "sample" and p.fit.top_zones == 20 and p.alpha == 10
+
+
+@pytest.mark.parametrize(
+    "path, value, message",
+    [
+        ("clean.bogus", 1, "unknown key 'clean.bogus'"),
+        ("bogus_section", {}, "unknown key 'bogus_section'"),
+        ("fit.top_zones", "20", "'fit.top_zones'"),
+        ("fit.top_zones", 1, "'fit.top_zones'.*greater than or equal to 2"),
+        ("model.speed_mph", -3.0, "'model.speed_mph'"),
+        ("model.distance", "euclid", "'model.distance'"),
+        ("clean.trip_time_s", [7200, 60], "'clean.trip_time_s'.*low <= high"),
+        ("clean.window", ["9:00", "08:00"], "'clean.window'"),
+        ("clean.holiday_cutoff", "22 Dec", "'clean.holiday_cutoff'.*YYYY-MM-DD"),
+        ("data.month", 13, "'data.month'"),
+        ("data.urls.trips", "ftp://x/{year}", "'data.urls.trips'.*http"),
+        ("data.urls.trips", "https://x/{yr}.parquet", "'data.urls.trips'.*year"),
+        ("data.source", "local", "data.local.trips, data.local.zones, data.local.lookup"),
+        ("alpha", -1.0, "'alpha'"),
+    ],
+)
+def test_invalid_values_name_the_key(path, value, message):
+    with pytest.raises(PipelineError, match=message):
+        params.validate(with_change(path, value))
+
+
+def test_cli_exit_status(tmp_path):
+    bad = tmp_path / "params.yaml"
+    bad.write_text(yaml.safe_dump(with_change("fit.top_zone", 3)))
+    r = subprocess.run([sys.executable, "-m", "pipeline.params", str(bad)], cwd=REPO, capture_output=True, text=True)
+    assert r.returncode == 2
+    assert "unknown key 'fit.top_zone'" in r.stderr and "Traceback" not in r.stderr
+    (tmp_path / "broken.yaml").write_text("seed: [unclosed\n")
+    r = subprocess.run([sys.executable, "-m", "pipeline.params", str(tmp_path / "broken.yaml")], cwd=REPO,
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "not valid YAML" in r.stderr
+
+
+def test_atomic_outputs_all_or_nothing(tmp_path):
+    a, b = tmp_path / "out" / "a.txt", tmp_path / "out" / "b.txt"
+    a.parent.mkdir()
+    a.write_text("old")
+    with pytest.raises(ValueError):
+        with atomic_outputs(a, b) as (ta, tb):
+            ta.write_text("new")
+            raise ValueError("stage failed half way")
+    assert a.read_text() == "old" and not b.exists()
+    assert sorted(p.name for p in a.parent.iterdir()) == ["a.txt"]
+    with atomic_outputs(a, b) as (ta, tb):
+        ta.write_text("new")
+        tb.mkdir()
+        (tb / "x").write_text("1")
+    assert a.read_text() == "new" and (b / "x").read_text() == "1"
+    with pytest.raises(RuntimeError, match="did not write"):
+        with atomic_outputs(tmp_path / "never.txt"):
+            pass
+
+
+def test_matrix_csv_round_trip(tmp_path):
+    m = np.array([[0.0, 1.5, np.inf], [np.nan, 0.0, 2.0], [3.0, 4.0, 0.0]])
+    write_matrix_csv(tmp_path / "m.csv", [4, 12, 13], m)
+    ids, back = read_matrix_csv(tmp_path / "m.csv")
+    assert ids == [4, 12, 13]
+    assert np.array_equal(back, m, equal_nan=True)
+    (tmp_path / "bad.csv").write_text("origin,1,2\n1,0,1\n")
+    with pytest.raises(PipelineError, match="square"):
+        read_matrix_csv(tmp_path / "bad.csv")
