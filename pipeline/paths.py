@@ -10,6 +10,7 @@ RAW_TRIPS = RAW_DIR / "trips.parquet"          # TLC yellow trips, one month
 RAW_ZONES = RAW_DIR / "taxi_zones.zip"         # TLC taxi-zone shapefile, zipped
 RAW_LOOKUP = RAW_DIR / "taxi_zone_lookup.csv"  # LocationID -> Borough, Zone, service_zone
 RAW_MANIFEST = RAW_DIR / "manifest.json"       # source, month, checksums of the three files
+CACHE_DIR = Path("data/cache")                 # partial downloads, outside the atomic data/raw on purpose
 
 CLEAN_TRIPS = Path("data/clean/trips.parquet")  # the modelling set: clean weekday window trips
 FUNNEL = Path("results/clean/funnel.json")      # rows left after each cleaning step

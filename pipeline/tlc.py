@@ -37,24 +37,31 @@ LOOKUP_COLUMNS = ("LocationID", "Borough", "Zone", "service_zone")
 NYC_TZ = "America/New_York"
 
 
-def check_parquet(path: Path, what: str = "trips file") -> pq.ParquetFile:
-    """Open ``path`` as parquet or raise a PipelineError saying what is wrong."""
+def check_parquet(path: Path, what: str = "trips file", label: str | None = None) -> pq.ParquetFile:
+    """Open ``path`` as parquet or raise a PipelineError saying what is wrong.
+
+    Messages start with ``label`` (default: the path), so callers can name the
+    parameter or URL the file came from.
+    """
     path = Path(path)
+    label = label or str(path)
     if not path.is_file():
-        raise PipelineError(f"{path}: {what} not found")
+        raise PipelineError(f"{label}: {what} not found")
     size = path.stat().st_size
     with open(path, "rb") as f:
         head = f.read(4)
         f.seek(max(size - 4, 0))
         tail = f.read(4)
     if size < 12 or head != b"PAR1":
-        raise PipelineError(f"{path}: {what} is not a parquet file (no PAR1 header)")
+        with open(path, "rb") as f:
+            start = f.read(40)
+        raise PipelineError(f"{label}: expected a parquet {what}, but it starts with {start!r}")
     if tail != b"PAR1":
-        raise PipelineError(f"{path}: {what} is truncated or corrupt (no PAR1 footer; {size} bytes)")
+        raise PipelineError(f"{label}: parquet {what} is truncated ({size} bytes, no PAR1 footer)")
     try:
         return pq.ParquetFile(path)
     except Exception as exc:  # pyarrow raises several types for a damaged footer
-        raise PipelineError(f"{path}: {what} cannot be read as parquet: {exc}") from None
+        raise PipelineError(f"{label}: {what} cannot be read as parquet: {exc}") from None
 
 
 def _column_map(names: list[str], path: Path) -> dict[str, str]:
@@ -110,26 +117,33 @@ def scan_trips(path: str | Path) -> pl.LazyFrame:
     return pl.scan_parquet(path).select(exprs)
 
 
-def read_lookup(path: str | Path) -> pl.DataFrame:
-    """The taxi-zone lookup with columns LocationID (int), Borough, Zone, service_zone."""
+def read_lookup(path: str | Path, label: str | None = None) -> pl.DataFrame:
+    """The taxi-zone lookup with columns LocationID (int), Borough, Zone, service_zone.
+
+    Messages start with ``label`` (default: the path).
+    """
     path = Path(path)
+    label = label or str(path)
     if not path.is_file():
-        raise PipelineError(f"{path}: zone lookup not found")
+        raise PipelineError(f"{label}: zone lookup not found")
     try:
-        df = pl.read_csv(path, infer_schema=False)
+        df = pl.read_csv(path, infer_schema=False, encoding="utf8-lossy")
     except Exception as exc:
-        raise PipelineError(f"{path}: zone lookup is not a readable CSV: {exc}") from None
+        raise PipelineError(f"{label}: zone lookup is not a readable CSV: {exc}") from None
     rename = {c: canon for c in df.columns for canon in LOOKUP_COLUMNS if c.strip().lower() == canon.lower()}
     df = df.rename(rename)
     missing = [c for c in LOOKUP_COLUMNS if c not in df.columns]
     if missing:
         raise PipelineError(
-            f"{path}: zone lookup lacks column(s) {', '.join(missing)}; expected {', '.join(LOOKUP_COLUMNS)}"
+            f"{label}: zone lookup lacks column(s) {', '.join(missing)}; expected {', '.join(LOOKUP_COLUMNS)}"
+            f" (header: {','.join(df.columns)[:80]!r})"
         )
+    if df.is_empty():
+        raise PipelineError(f"{label}: zone lookup has a header but no rows")
     ids = df["LocationID"].str.strip_chars().cast(pl.Int64, strict=False)
     if ids.null_count():
         bad = df.filter(ids.is_null())["LocationID"].head(3).to_list()
-        raise PipelineError(f"{path}: column LocationID has non-integer values, e.g. {bad}")
+        raise PipelineError(f"{label}: column LocationID has non-integer values, e.g. {bad}")
     return df.select(
         ids.alias("LocationID"),
         *(pl.col(c).str.strip_chars() for c in LOOKUP_COLUMNS[1:]),

@@ -127,7 +127,8 @@ def test_schema_variants_normalise(tmp_path):
 
 @pytest.mark.parametrize(
     "content, message",
-    [(b"", "not a parquet file"), (b"<html>Not found</html>", "not a parquet file"), (b"PAR1" + b"\0" * 100, "truncated")],
+    [(b"", "expected a parquet trips file"), (b"<html>Not found</html>", "expected a parquet trips file"),
+     (b"PAR1" + b"\0" * 100, "truncated")],
 )
 def test_bad_files(tmp_path, content, message):
     (tmp_path / "t.parquet").write_bytes(content)

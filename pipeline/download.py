@@ -1,0 +1,297 @@
+"""Stage ``download``: put one month of trips and the taxi zones in ``data/raw/``.
+
+``data.source`` in params.yaml picks where they come from; every source writes
+the same four files, so later stages cannot tell them apart:
+
+* ``trips.parquet``        one month of yellow-taxi trips (TLC schema)
+* ``taxi_zones.zip``       the taxi-zone shapefile, zipped
+* ``taxi_zone_lookup.csv`` LocationID, Borough, Zone, service_zone
+* ``manifest.json``        source, month, and name/bytes/sha256/origin of each file
+
+Sources:
+
+* ``sample`` (default, offline): the sample city of :mod:`pipeline.samplecity`,
+  seeded by the top-level ``seed``;
+* ``tlc``: the TLC's published files, from the URL templates in ``data.urls``
+  (see :mod:`pipeline.http` for retries and resume; partial downloads are kept
+  in ``data/cache/`` so an interrupted run continues where it stopped);
+* ``local``: files already on disk, named by ``data.local.*``; a ``.shp`` is
+  zipped deterministically with its sidecars.
+
+The whole directory is written through one :func:`~pipeline.io.atomic_outputs`,
+so a failure leaves the previous ``data/raw`` (or none) untouched. Identical
+params and inputs give byte-identical outputs (the manifest holds no times).
+
+Usage: ``python -m pipeline.download [--params PATH]`` from the repository root.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import shutil
+import sys
+import zipfile
+from pathlib import Path
+
+from pipeline import http
+from pipeline.errors import PipelineError, run_main
+from pipeline.io import atomic_outputs, sha256_file, write_json
+from pipeline.params import PARAMS_FILE, Params, load
+from pipeline.paths import CACHE_DIR, RAW_DIR, RAW_LOOKUP, RAW_MANIFEST, RAW_TRIPS, RAW_ZONES
+from pipeline.tlc import check_parquet, read_lookup
+
+
+TRIPS, ZONES, LOOKUP = RAW_TRIPS.name, RAW_ZONES.name, RAW_LOOKUP.name
+# Shapefile parts worth shipping; .shp/.shx/.dbf are the mandatory ones.
+SHAPE_PARTS = (".shp", ".shx", ".dbf", ".prj", ".cpg")
+SHAPE_REQUIRED = (".shp", ".shx", ".dbf")
+ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)  # fixed member time: the zip must not depend on file mtimes
+ZIP_MAGIC = (b"PK\x03\x04", b"PK\x05\x06")  # local file header; end record of an empty zip
+
+
+# ----------------------------------------------------------------------- checks
+def _peek(path: Path, n: int = 40) -> bytes:
+    with open(path, "rb") as f:
+        return f.read(n)
+
+
+def check_trips(path: Path, label: str) -> None:
+    """``path`` must be a complete parquet file: ``PAR1`` at both ends and a readable footer."""
+    check_parquet(path, "trips file", label)
+
+
+def _shape_members(names: list[str]) -> dict[str, list[str]]:
+    """Group zip member names by shapefile stem -> list of lower-case suffixes present."""
+    stems: dict[str, list[str]] = {}
+    for name in names:
+        p = Path(name)
+        stems.setdefault(str(p.with_suffix("")), []).append(p.suffix.lower())
+    return stems
+
+
+def check_zones_zip(path: Path, label: str) -> None:
+    """``path`` must be a sound zip holding a shapefile (.shp with .shx and .dbf)."""
+    if _peek(path, 4) not in ZIP_MAGIC:
+        raise PipelineError(
+            f"{label}: expected a zip of the taxi-zone shapefile, but it starts with {_peek(path)!r}"
+        )
+    try:
+        with zipfile.ZipFile(path) as zf:
+            bad = zf.testzip()
+            names = zf.namelist()
+    except (zipfile.BadZipFile, OSError, EOFError) as exc:
+        raise PipelineError(f"{label}: not a readable zip file: {exc}") from None
+    if bad is not None:
+        raise PipelineError(f"{label}: zip member {bad} is corrupt (CRC mismatch)")
+    for stem, suffixes in _shape_members(names).items():
+        if ".shp" in suffixes:
+            missing = [s for s in SHAPE_REQUIRED if s not in suffixes]
+            if missing:
+                raise PipelineError(f"{label}: shapefile {stem}.shp in the zip lacks {', '.join(missing)}")
+            return
+    raise PipelineError(f"{label}: the zip holds no shapefile (.shp); members: {', '.join(names) or 'none'}")
+
+
+def check_lookup(path: Path, label: str) -> None:
+    """``path`` must be a CSV with LocationID, Borough, Zone, service_zone and integer LocationIDs."""
+    read_lookup(path, label)
+
+
+CHECKS = {TRIPS: check_trips, ZONES: check_zones_zip, LOOKUP: check_lookup}
+
+
+def _file_entry(file: Path, **origin: object) -> dict:
+    """Manifest entry of an output file, plus where it came from (url, path, ...)."""
+    return {"name": file.name, "bytes": file.stat().st_size, "sha256": sha256_file(file), **origin}
+
+
+# ----------------------------------------------------------------------- sample
+def _relative(obj: object, tmp: Path, raw_dir: Path) -> object:
+    """Replace the temporary output directory by the final one in the generator's facts.
+
+    The temp directory's name contains the process id; leaving it in the
+    manifest would make two identical runs differ.
+    """
+    if isinstance(obj, dict):
+        return {k: _relative(v, tmp, raw_dir) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_relative(v, tmp, raw_dir) for v in obj]
+    if isinstance(obj, (str, Path)):
+        text = str(obj)
+        for prefix in (str(tmp.resolve()), str(tmp)):
+            if text == prefix or text.startswith(prefix + "/"):
+                return str(raw_dir) + text[len(prefix):]
+        return text if isinstance(obj, Path) else obj
+    return obj
+
+
+def from_sample(params: Params, out: Path, raw_dir: Path) -> dict:
+    """Generate the sample city into ``out``; return the manifest entries."""
+    try:
+        samplecity = importlib.import_module("pipeline.samplecity")
+    except ImportError as exc:
+        raise PipelineError(
+            f"data.source=sample needs pipeline.samplecity, which cannot be imported: {exc}"
+        ) from None
+    generate = getattr(samplecity, "generate", None)
+    if generate is None:
+        raise PipelineError("data.source=sample needs pipeline.samplecity.generate(), which is missing")
+    d = params.data
+    facts = generate(out, rows=d.sample_rows, seed=params.seed, year=d.year, month=d.month)
+    files = []
+    for name in (TRIPS, ZONES, LOOKUP):
+        path = out / name
+        label = f"pipeline.samplecity output {name}"
+        if not path.is_file():
+            raise PipelineError(f"{label}: the generator did not write it")
+        CHECKS[name](path, label)
+        files.append(_file_entry(path, generator="pipeline.samplecity"))
+    return {"seed": params.seed, "rows": d.sample_rows, "files": files,
+            "generator": _relative(facts if facts is not None else {}, out, raw_dir)}
+
+
+# -------------------------------------------------------------------------- tlc
+def tlc_urls(params: Params) -> dict[str, str]:
+    """File name in data/raw -> URL, for ``data.year``/``data.month``."""
+    u, d = params.data.urls, params.data
+    return {TRIPS: u.trips.format(year=d.year, month=d.month), ZONES: u.zones, LOOKUP: u.lookup}
+
+
+URL_PARAM = {TRIPS: "data.urls.trips", ZONES: "data.urls.zones", LOOKUP: "data.urls.lookup"}
+
+
+def from_tlc(params: Params, out: Path, cache_dir: Path, **http_kw) -> dict:
+    """Download the three files into ``out``; return the manifest entries."""
+    settings = http.Settings.of(params.data.http)
+    urls = tlc_urls(params)
+    # Small files first: if one of them fails, the big trips file is not yet
+    # downloaded and thrown away with the atomic output.
+    for name in (LOOKUP, ZONES, TRIPS):
+        url = urls[name]
+        label = f"{URL_PARAM[name]} ({url})"
+        try:
+            http.download(url, out / name, cache_dir=cache_dir, settings=settings,
+                          check=lambda p, name=name, label=label: CHECKS[name](p, label), **http_kw)
+        except http.NetworkUnreachable as exc:
+            raise PipelineError(
+                f"{exc}. data.source=tlc needs the internet; to run offline set data.source=sample "
+                f"(the built-in sample city) or data.source=local (with data.local.trips/zones/lookup) "
+                f"in params.yaml"
+            ) from None
+        except http.HttpStatusError as exc:
+            hint = ""
+            if exc.status == 404 and name == TRIPS:
+                month = f"{params.data.year}-{params.data.month:02d}"
+                hint = f" (is {month} published? check data.year/data.month)"
+            raise PipelineError(f"{URL_PARAM[name]}: {exc}{hint}") from None
+    return {"files": [_file_entry(out / n, url=urls[n]) for n in (TRIPS, ZONES, LOOKUP)]}
+
+
+# ------------------------------------------------------------------------ local
+def _local_path(value: str, param: str, what: str) -> Path:
+    path = Path(value).expanduser()
+    if not path.exists():
+        raise PipelineError(f"{param}: {what} not found: {path}")
+    if not path.is_file():
+        raise PipelineError(f"{param}: expected a file ({what}), got a directory: {path}")
+    return path
+
+
+def _sidecars(shp: Path, param: str) -> dict[str, Path]:
+    """The shapefile's parts beside ``shp``, by lower-case suffix (any case on disk)."""
+    found = {p.suffix.lower(): p for p in shp.parent.iterdir()
+             if p.is_file() and p.stem == shp.stem and p.suffix.lower() in SHAPE_PARTS}
+    missing = [s for s in SHAPE_REQUIRED if s not in found]
+    if missing:
+        lacks = ", ".join(shp.stem + s for s in missing)
+        raise PipelineError(f"{param}: shapefile {shp} lacks {lacks} beside it")
+    return found
+
+
+def zip_shapefile(shp: Path, dest: Path, param: str = "shapefile") -> list[str]:
+    """Zip ``shp`` and its sidecars into ``dest`` deterministically; return the member names.
+
+    Members are named ``taxi_zones.<ext>`` (like the TLC's zip), sorted, with a
+    fixed time stamp and permissions, so the bytes depend on the contents only.
+    """
+    with open(shp, "rb") as f:
+        head = f.read(4)
+    if int.from_bytes(head, "big") != 9994:  # the shapefile main-file code
+        raise PipelineError(f"{param}: {shp} is not a shapefile (.shp file code 9994 missing)")
+    parts = _sidecars(shp, param)
+    stem = Path(ZONES).stem
+    members = sorted((stem + suffix, path) for suffix, path in parts.items())
+    with zipfile.ZipFile(dest, "w") as zf:
+        for name, path in members:
+            info = zipfile.ZipInfo(name, date_time=ZIP_EPOCH)
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.create_system = 3  # unix, whatever this machine is
+            info.external_attr = 0o100644 << 16
+            zf.writestr(info, path.read_bytes(), compresslevel=9)
+    return [name for name, _ in members]
+
+
+def from_local(params: Params, out: Path) -> dict:
+    """Validate and copy the files named in ``data.local``; return the manifest entries."""
+    loc = params.data.local
+    trips = _local_path(loc.trips, "data.local.trips", "trips parquet")
+    check_trips(trips, f"data.local.trips ({trips})")
+    zones = _local_path(loc.zones, "data.local.zones", "zone shapefile or zip")
+    lookup = _local_path(loc.lookup, "data.local.lookup", "zone lookup CSV")
+    check_lookup(lookup, f"data.local.lookup ({lookup})")
+
+    shutil.copyfile(trips, out / TRIPS)
+    zone_entry: dict = {"path": loc.zones}
+    if zones.suffix.lower() == ".shp":
+        zone_entry["members"] = zip_shapefile(zones, out / ZONES, f"data.local.zones ({zones})")
+    elif zones.suffix.lower() == ".zip":
+        check_zones_zip(zones, f"data.local.zones ({zones})")
+        shutil.copyfile(zones, out / ZONES)
+    else:
+        raise PipelineError(f"data.local.zones: expected a shapefile (.shp) or a zip of one, got {zones}")
+    shutil.copyfile(lookup, out / LOOKUP)
+    return {"files": [
+        _file_entry(out / TRIPS, path=loc.trips),
+        {**_file_entry(out / ZONES), **zone_entry},
+        _file_entry(out / LOOKUP, path=loc.lookup),
+    ]}
+
+
+# ------------------------------------------------------------------------ stage
+def run(params: Params, *, raw_dir: Path = RAW_DIR, cache_dir: Path = CACHE_DIR, **http_kw) -> dict:
+    """Write ``raw_dir`` from ``data.source``; return the manifest.
+
+    ``http_kw`` goes to :func:`pipeline.http.download` (tests pass ``sleep``).
+    """
+    d = params.data
+    with atomic_outputs(raw_dir) as (tmp,):
+        tmp.mkdir()
+        head = {"source": d.source, "year": d.year, "month": d.month}
+        if d.source == "sample":
+            body = from_sample(params, tmp, raw_dir)
+        elif d.source == "tlc":
+            body = from_tlc(params, tmp, cache_dir, **http_kw)
+        else:
+            body = from_local(params, tmp)
+        manifest = {**head, **body}
+        write_json(tmp / RAW_MANIFEST.name, manifest)
+    return manifest
+
+
+def _summary(manifest: dict, raw_dir: Path) -> str:
+    sizes = ", ".join(f"{f['name']} {f['bytes'] / 2**20:.1f} MiB" for f in manifest["files"])
+    month = f"{manifest['year']}-{manifest['month']:02d}"
+    return f"download: wrote {raw_dir} from {manifest['source']} {month}: {sizes}"
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(prog="python -m pipeline.download", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--params", type=Path, default=PARAMS_FILE, help="parameters file (default: params.yaml)")
+    args = ap.parse_args(sys.argv[1:] if argv is None else argv)
+    manifest = run(load(args.params))
+    print(_summary(manifest, RAW_DIR), file=sys.stderr)
+
+
+if __name__ == "__main__":
+    run_main(main)
