@@ -172,7 +172,7 @@ def main() -> None:
             str(paths.CLEAN_TRIPS): sha256_file(paths.CLEAN_TRIPS),
             str(paths.ZONES_TABLE): sha256_file(paths.ZONES_TABLE),
             str(paths.FIT_SELECTED): sha256_file(paths.FIT_SELECTED),
-            "raw": {k: v.get("sha256") for k, v in manifest.get("files", {}).items()},
+            "raw": {f["name"]: f["sha256"] for f in manifest.get("files", [])},
         },
     }
     write_model(model, paths.MODEL_DIR, provenance)
