@@ -50,3 +50,20 @@ model:
 
 report:
   qq_zones: [236, 231, 211]        # the paper's high / medium / low demand examples
+
+sim:
+  horizon_s: 36000                 # T: a 10-hour episode in 1-second steps
+  rebalance_interval: 100          # Delta: seconds between rebalancing decisions (360 per episode)
+  neighbors: 15                    # k of Neighbor(i), nearest by travel time (not in the paper; see sim/policies)
+  dispatch_ratio: 0.5              # dpr: share of a node's idle vehicles one RL action sends
+  obs_due_intervals: 3             # K: observation shows vehicles due in each of the next K intervals
+  backpressure_scale_miles: 1.0    # beta of BackPressure's f(v) = beta * ln(1 + v)
+  costsensitive_time_limit_s: 2.0  # HiGHS time limit per CostSensitive decision
+  costsensitive_lookahead_intervals: 1  # H: CostSensitive's v_i = idle + vehicles due within H intervals
+  invalid_action: raise            # raise | clip: a decision with sum_j y_ij > v_i is a policy bug
+
+eval:
+  episodes: 10                     # test episodes per policy and fleet (seeds eval.seed, episode 0..N-1)
+  seed: 0
+  fleets: [1000, 600]
+  policies: [MaxWeight, BackPressure, Proportional, CostSensitive, None]  # add PPO once trained

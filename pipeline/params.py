@@ -177,6 +177,46 @@ class ReportParams(Section):
     qq_zones: list[Annotated[int, Field(ge=1, le=265)]] = [236, 231, 211]
 
 
+# ---------------------------------------------------------------------------- sim
+class SimParams(Section):
+    horizon_s: PosInt = 36_000                  # T, steps (seconds) per episode
+    rebalance_interval: PosInt = 100            # Delta, seconds between decisions
+    neighbors: Annotated[int, Field(ge=1)] = 15  # k of Neighbor(i), nearest by travel time
+    dispatch_ratio: Annotated[float, Field(gt=0, le=1)] = 0.5  # dpr of the RL action
+    obs_due_intervals: Annotated[int, Field(ge=1, le=50)] = 3  # K, look-ahead of the observation
+    backpressure_scale_miles: PosFloat = 1.0    # beta of BackPressure's f(v) = beta ln(1 + v)
+    costsensitive_time_limit_s: PosFloat = 2.0  # HiGHS time limit per CostSensitive decision
+    costsensitive_lookahead_intervals: Annotated[int, Field(ge=0, le=50)] = 1  # H: v_i = idle + due within H
+    invalid_action: Literal["raise", "clip"] = "raise"  # a decision breaking sum_j y_ij <= v_i
+
+    @model_validator(mode="after")
+    def _whole_intervals(self) -> "SimParams":
+        if self.horizon_s % self.rebalance_interval:
+            raise ValueError(
+                f"sim.horizon_s ({self.horizon_s}) must be a multiple of sim.rebalance_interval "
+                f"({self.rebalance_interval})"
+            )
+        return self
+
+
+# ----------------------------------------------------------------------- evaluate
+class EvalParams(Section):
+    episodes: Annotated[int, Field(ge=1, le=10_000)] = 10
+    seed: Annotated[int, Field(ge=0)] = 0
+    fleets: list[Annotated[int, Field(ge=1)]] = [1000, 600]
+    policies: list[Literal["MaxWeight", "BackPressure", "Proportional", "CostSensitive", "None", "PPO"]] = [
+        "MaxWeight", "BackPressure", "Proportional", "CostSensitive", "None"]
+
+    @field_validator("fleets", "policies")
+    @classmethod
+    def _unique(cls, v: list) -> list:
+        if not v:
+            raise ValueError("expected a non-empty list")
+        if len(set(v)) != len(v):
+            raise ValueError(f"duplicate entries in {v}")
+        return v
+
+
 # --------------------------------------------------------------------------- root
 class Params(Section):
     seed: Annotated[int, Field(ge=0)] = 0
@@ -188,6 +228,8 @@ class Params(Section):
     fit: FitParams = FitParams()
     model: ModelParams = ModelParams()
     report: ReportParams = ReportParams()
+    sim: SimParams = SimParams()
+    eval: EvalParams = EvalParams()
 
 
 def _format_errors(exc: ValidationError, path: Path) -> str:

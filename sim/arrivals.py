@@ -1,0 +1,172 @@
+"""Passenger arrivals of one episode, and the seeds episodes are drawn from.
+
+Randomness: episode ``e`` of a run seeded ``s`` uses the
+``numpy.random.SeedSequence(s, spawn_key=(e,))`` (the e-th child of
+``SeedSequence(s)``). :func:`episode_streams` splits it into named streams, and
+passenger arrivals use the ``arrivals`` stream alone. Arrivals therefore depend
+only on the seed, the rates and the horizon, never on the fleet or the policy:
+every policy sees the same passengers on the same seed (common random numbers).
+
+The law is exactly the paper's: b_ij[t] ~ Poisson(lambda_ij), independent over
+pairs (i, j) and steps t = 0..T-1. Instead of T * n^2 Poisson draws we use Poisson
+splitting: the network's count in second t is b[t] ~ Poisson(Lambda), Lambda =
+sum lambda_ij (one draw per second, by inverse transform), and each of those
+passengers independently gets the pair (i, j) with probability lambda_ij / Lambda
+(alias method, one draw per passenger); that makes the b_ij[t] independent
+Poisson(lambda_ij). Passengers of the same second queue in the order drawn,
+which is a uniformly random order of simultaneous arrivals. About 36k + 46k
+raw 64-bit draws per paper-like episode instead of 14M Poisson draws.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numba
+import numpy as np
+
+STREAMS = ("arrivals", "policy")
+
+
+def episode_seed_sequence(seed: int, episode: int) -> np.random.SeedSequence:
+    """The SeedSequence of episode ``episode`` of a run seeded ``seed``."""
+    return np.random.SeedSequence(seed, spawn_key=(episode,))
+
+
+def episode_streams(ss: np.random.SeedSequence) -> dict[str, np.random.Generator]:
+    """One independent Generator per stream name in :data:`STREAMS`."""
+    return {name: np.random.default_rng(child) for name, child in zip(STREAMS, ss.spawn(len(STREAMS)))}
+
+
+class Arrivals(NamedTuple):
+    """Passengers of one episode in arrival order (by step; ties in draw order)."""
+
+    time: np.ndarray  # (N,) int32, step at which the passenger joins the queue
+    origin: np.ndarray  # (N,) int32
+    dest: np.ndarray  # (N,) int32
+
+    @property
+    def count(self) -> int:
+        return len(self.time)
+
+
+@numba.njit(cache=True, nogil=True)
+def _alias_table(prob):
+    """Walker/Vose alias table of a probability vector: (threshold, alias)."""
+    K = prob.shape[0]
+    scaled = prob * K
+    thresh = np.ones(K)
+    alias = np.arange(K)
+    small = np.empty(K, np.int64)
+    large = np.empty(K, np.int64)
+    ns = nl = 0
+    for k in range(K):
+        if scaled[k] < 1.0:
+            small[ns] = k
+            ns += 1
+        else:
+            large[nl] = k
+            nl += 1
+    while ns > 0 and nl > 0:
+        ns -= 1
+        s = small[ns]
+        g = large[nl - 1]
+        thresh[s] = scaled[s]
+        alias[s] = g
+        scaled[g] -= 1.0 - scaled[s]
+        if scaled[g] < 1.0:
+            nl -= 1
+            small[ns] = g
+            ns += 1
+    return thresh, alias
+
+
+def _uniform(raw):
+    """53-bit uniform on [0, 1) from a raw 64-bit draw."""
+    return np.int64(raw >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+
+
+_uniform_jit = numba.njit(cache=True, inline="always")(_uniform)
+
+
+def poisson_cdf(mean: float) -> np.ndarray:
+    """CDF of Poisson(mean) on 0, 1, ..., up to where it reaches 1 in float64."""
+    if mean > 700:  # exp(-mean) underflows; far beyond any city here
+        raise ValueError(f"arrivals per second {mean} too large for the inverse-transform sampler")
+    pmf, cdf, k = np.exp(-mean), [], 0
+    total = 0.0
+    while True:
+        total += pmf
+        cdf.append(total)
+        k += 1
+        pmf *= mean / k
+        if total >= 1.0 or (k > mean and pmf < 1e-17):
+            break
+    return np.array(cdf)
+
+
+GUIDE = 1024  # buckets of the guide table that starts the inverse-transform search
+
+
+def guide_table(cdf: np.ndarray) -> np.ndarray:
+    """guide[g] = min{k : cdf[k] > g / GUIDE}: where the search for u in [g/G, (g+1)/G) may start."""
+    return np.searchsorted(cdf, np.arange(GUIDE) / GUIDE, side="right").clip(max=len(cdf) - 1)
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def _counts(raw, cdf, guide):
+    """Inverse transform per second: b[t] = min{k : u_t < cdf[k]} (the tail beyond the table is ~1e-17)."""
+    T = raw.shape[0]
+    K = cdf.shape[0]
+    G = guide.shape[0]
+    out = np.empty(T, np.int64)
+    for t in range(T):
+        u = _uniform_jit(raw[t])
+        k = guide[np.uintp(np.int64(u * G))]
+        while k < K - 1 and u >= cdf[np.uintp(k)]:
+            k += 1
+        out[t] = k
+    return out
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def _marks(raw, thresh, alias, n):
+    """(origin, destination) of each passenger from one raw draw each (alias method)."""
+    N = raw.shape[0]
+    K = thresh.shape[0]
+    orig_of = np.empty(K, np.int32)
+    dest_of = np.empty(K, np.int32)
+    for k in range(K):
+        orig_of[k] = k // n
+        dest_of[k] = k % n
+    origin = np.empty(N, np.int32)
+    dest = np.empty(N, np.int32)
+    for a in range(N):
+        x = _uniform_jit(raw[a]) * K
+        ki = min(np.int64(x), K - 1)
+        k = np.uintp(ki)
+        if x - ki >= thresh[k]:
+            k = np.uintp(alias[k])
+        origin[a] = orig_of[k]
+        dest[a] = dest_of[k]
+    return origin, dest
+
+
+def sample_arrivals(lam: np.ndarray, horizon_s: int, rng: np.random.Generator) -> Arrivals:
+    """Draw all passengers of one episode of ``horizon_s`` steps (see the module docstring)."""
+    n = lam.shape[0]
+    flat = np.asarray(lam, dtype=np.float64).ravel()
+    total = flat.sum()
+    bits = rng.bit_generator
+    cdf = poisson_cdf(total)
+    counts = _counts(bits.random_raw(int(horizon_s)), cdf, guide_table(cdf))
+    time = np.repeat(np.arange(int(horizon_s), dtype=np.int32), counts)
+    thresh, alias = _alias_table(flat / total)
+    # A zero-rate pair has threshold 0 and is always replaced by its alias: never drawn.
+    origin, dest = _marks(bits.random_raw(len(time)), thresh, alias, n)
+    return Arrivals(time=time, origin=origin, dest=dest)
+
+
+def sample_episode(lam: np.ndarray, horizon_s: int, ss: np.random.SeedSequence) -> Arrivals:
+    """The passengers of the episode whose SeedSequence is ``ss``."""
+    return sample_arrivals(lam, horizon_s, episode_streams(ss)["arrivals"])

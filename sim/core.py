@@ -1,0 +1,723 @@
+"""The closed queueing network of the paper (Section 3), in 1-second steps, compiled with numba.
+
+Each step t = 0, 1, ..., T-1 of an episode does, in this order:
+
+1. vehicles due at t (passenger trips and rebalancing trips that left at
+   t - t_ji) join the idle vehicles v_i of their destination;
+2. passengers b_ij[t] (drawn in advance, see :mod:`sim.arrivals`) join the
+   FCFS queue p_i of their origin;
+3. x_i = min(p_i, v_i) passengers are matched, the longest-waiting first; each
+   leaves with a vehicle for its own destination j and arrives t_ij later.
+   A passenger's wait is (matching step - arrival step), exact in seconds.
+
+After matching at a decision step (t = 0, Delta, 2 Delta, ..., Delta =
+``interval``) the episode stops and waits for the rebalancing decision y_ij.
+At that point p_i are the passengers still waiting and v_i the idle vehicles;
+since at most one of them is non-zero per node, v_i equals the paper's
+max(v_i - p_i, 0) (pre-matching values) and p_i its max(p_i - v_i, 0). The
+decision must satisfy y_ij >= 0, y_ii = 0 and sum_j y_ij <= v_i; each empty
+vehicle leaves at once, arrives t_ij later and adds d_ij to EVMT.
+
+Accounting. The post-matching queue q[t] = sum_i p_i is recorded every step
+(``area``), so by Little's law in its exact discrete form
+sum_t q[t] = (sum of waits of the served) + (sum over those still waiting of
+the steps they have waited); :func:`check_invariants` checks this and the
+conservation of vehicles and passengers. The reward interval of the decision
+at t covers the steps t..t+Delta-1 (``last_area`` / ``last_steps``), so the
+intervals tile the horizon.
+
+Layout. Every array has a leading batch axis b: the kernels advance B
+independent episodes, each with its own passengers and state, and share
+nothing between them, so a batch gives bit-identical results to running its
+episodes one at a time. Passengers are stored in arrival order
+(``ev_*[b, k]``); one who finds an idle vehicle leaves at once, the others join
+their node's FCFS queue, a linked list through ``nxt`` (``head``, ``last``,
+``qlen`` per node). Vehicles in transit sit in a ring buffer
+``due[b, t mod R, j]`` with R a power of two above t_max, with a bit set per
+slot of the nodes that receive vehicles then. Kernels are pure: arrays in,
+arrays mutated, no I/O, no random numbers. :class:`BatchSim` is the Python
+face of the kernels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numba
+import numpy as np
+
+from sim.arrivals import Arrivals
+from sim.scenario import Scenario
+
+_JIT = dict(cache=True, nogil=True, boundscheck=False)
+# Helpers that take the state tuple are inlined into their callers: a call that passes
+# the tuple costs two reference-count updates per array, more than a whole step.
+_INLINE = dict(_JIT, inline="always")
+
+
+class InvalidActionError(ValueError):
+    """A rebalancing decision broke y_ij >= 0, y_ii = 0 or sum_j y_ij <= v_i (a policy bug)."""
+
+
+class Net(NamedTuple):
+    """What every episode of a batch shares."""
+
+    tt: np.ndarray  # (n, n) int64, t_ij
+    dist: np.ndarray  # (n, n) float64, d_ij
+    horizon: int  # T, steps per episode
+    interval: int  # Delta, steps between decisions
+    mask: int  # R - 1, R the ring size (a power of two > t_max)
+
+
+class Batch(NamedTuple):
+    """State of B episodes (leading axis b); see the module docstring."""
+
+    t: np.ndarray  # (B,) current step: the decision step while not done, T when done
+    done: np.ndarray  # (B,) bool
+    v: np.ndarray  # (B, n) idle vehicles
+    qlen: np.ndarray  # (B, n) p_i, passengers waiting at node i
+    head: np.ndarray  # (B, n) first waiting passenger of node i (index k into ev_*), if qlen > 0
+    last: np.ndarray  # (B, n) last waiting passenger of node i, if qlen > 0
+    nxt: np.ndarray  # (B, cap) int32 the passenger queued behind passenger k at its node
+    ev_node: np.ndarray  # (B, cap) int32 origin of the k-th passenger in arrival order
+    ev_time: np.ndarray  # (B, cap) int32 its arrival step
+    ev_dest: np.ndarray  # (B, cap) int32 its destination
+    ev_ptr: np.ndarray  # (B,) next passenger to arrive
+    n_pass: np.ndarray  # (B,) passengers of the episode
+    due: np.ndarray  # (B, R, n) int32 vehicles arriving at node j at step s (slot s mod R)
+    due_bits: np.ndarray  # (B, R, W) uint64: bit j of word j // 64 set iff due[b, slot, j] may be > 0
+    in_transit: np.ndarray  # (B, n) vehicles on their way to node j (occupied or empty)
+    x_count: np.ndarray  # (B, n, n) passenger trips started i -> j
+    y_count: np.ndarray  # (B, n, n) rebalancing trips started i -> j
+    waiting: np.ndarray  # (B,) sum_i p_i
+    served: np.ndarray  # (B,)
+    wait_served: np.ndarray  # (B,) total wait (s) of matched passengers
+    area: np.ndarray  # (B,) sum of q[s] over recorded steps
+    area_steps: np.ndarray  # (B,) steps recorded so far
+    last_area: np.ndarray  # (B,) sum of q over the last completed interval
+    last_steps: np.ndarray  # (B,) its number of steps
+    last_evmt: np.ndarray  # (B,) float64 EVMT of the last decision
+    last_trips: np.ndarray  # (B,) rebalancing trips of the last decision
+    evmt: np.ndarray  # (B,) float64 running EVMT
+    samples_p: np.ndarray  # (B, D, n) int32 p_i at each decision
+    samples_v: np.ndarray  # (B, D, n) int32 v_i at each decision
+
+
+def ring_size(max_travel_time: int) -> int:
+    r = 1
+    while r <= max_travel_time:
+        r <<= 1
+    return r
+
+
+def allocate(batch_size: int, n: int, ring: int, decisions: int, capacity: int) -> Batch:
+    B = batch_size
+    i64 = np.int64
+    return Batch(
+        t=np.zeros(B, i64), done=np.ones(B, np.bool_), v=np.zeros((B, n), i64),
+        qlen=np.zeros((B, n), i64), head=np.zeros((B, n), i64), last=np.zeros((B, n), i64),
+        nxt=np.zeros((B, capacity), np.int32), ev_node=np.zeros((B, capacity), np.int32),
+        ev_time=np.zeros((B, capacity), np.int32), ev_dest=np.zeros((B, capacity), np.int32),
+        ev_ptr=np.zeros(B, i64), n_pass=np.zeros(B, i64), due=np.zeros((B, ring, n), np.int32),
+        due_bits=np.zeros((B, ring, (n + 63) // 64), np.uint64),
+        in_transit=np.zeros((B, n), i64), x_count=np.zeros((B, n, n), i64), y_count=np.zeros((B, n, n), i64),
+        waiting=np.zeros(B, i64), served=np.zeros(B, i64), wait_served=np.zeros(B, i64),
+        area=np.zeros(B, i64), area_steps=np.zeros(B, i64), last_area=np.zeros(B, i64),
+        last_steps=np.zeros(B, i64), last_evmt=np.zeros(B), last_trips=np.zeros(B, i64), evmt=np.zeros(B),
+        samples_p=np.zeros((B, decisions, n), np.int32), samples_v=np.zeros((B, decisions, n), np.int32),
+    )
+
+
+# ------------------------------------------------------------------ step kernels
+# Which nodes receive vehicles at a step is kept as a bit set per ring slot, so a step
+# visits only those nodes; the lowest set bit is found with a de Bruijn sequence.
+_DEBRUIJN = np.uint64(0x03F79D71B4CB0A89)
+_DEBRUIJN_TABLE = np.zeros(64, np.int64)
+for _i in range(64):
+    _DEBRUIJN_TABLE[((1 << _i) * 0x03F79D71B4CB0A89 % (1 << 64)) >> 58] = _i
+_ONE = np.uint64(1)
+_U = np.uintp
+_SIXTY_THREE = np.uint64(63)
+_FIFTY_EIGHT = np.uint64(58)
+
+
+@numba.njit(**_INLINE)
+def _schedule(due, due_bits, slot, j, count):
+    due[_U(slot), _U(j)] += count
+    due_bits[_U(slot), _U(j >> 6)] |= _ONE << (_U(j) & _SIXTY_THREE)
+
+
+# The per-step code works on one episode's rows (v = st.v[b], ...) and keeps the
+# running totals in local scalars: stores through the state arrays in the inner
+# loop would serialise it. Indices are cast to unsigned (_U) so that numba does not
+# emit its negative-index wraparound test on every access (~1/3 of the time here).
+@numba.njit(**_INLINE)
+def _match(i, t, v, qlen, head, nxt, ev_time, ev_dest, due, due_bits, in_transit, x_count, tt, mask):
+    """Match x_i = min(p_i, v_i) waiting passengers of node i at step t, oldest first.
+
+    Returns (x, their waits).
+    """
+    ui = _U(i)
+    x = min(qlen[ui], v[ui])
+    q = head[ui]
+    w = 0
+    for _ in range(x):
+        uq = _U(q)
+        j = ev_dest[uq]
+        w += t - ev_time[uq]
+        _schedule(due, due_bits, (t + tt[ui, _U(j)]) & mask, j, 1)
+        in_transit[_U(j)] += 1
+        x_count[ui, _U(j)] += 1
+        q = nxt[uq]
+    head[ui] = q
+    qlen[ui] -= x
+    v[ui] -= x
+    return x, w
+
+
+@numba.njit(**_INLINE)
+def _step(t, k, end, v, qlen, head, last, nxt, ev_node, ev_time, ev_dest, due, due_bits, in_transit, x_count,
+          tt, mask):
+    """Vehicle arrivals, passenger arrivals and matching of step t.
+
+    k is the next passenger to arrive; returns (new k, arrived, matched, wait of the matched).
+    """
+    arrived = 0
+    matched = 0
+    wait = 0
+    slot = _U(t & mask)
+    for word in range(due_bits.shape[1]):
+        m = due_bits[slot, word]
+        due_bits[slot, word] = 0
+        while m != 0:
+            low = m & (~m + _ONE)
+            i = word * 64 + _DEBRUIJN_TABLE[(low * _DEBRUIJN) >> _FIFTY_EIGHT]
+            m ^= low
+            ui = _U(i)
+            c = due[slot, ui]
+            due[slot, ui] = 0
+            in_transit[ui] -= c
+            v[ui] += c
+            if qlen[ui] > 0:
+                x, w = _match(i, t, v, qlen, head, nxt, ev_time, ev_dest, due, due_bits, in_transit, x_count,
+                              tt, mask)
+                matched += x
+                wait += w
+    # Matching after each arrival equals matching once after all of them: FCFS, min(p, v).
+    while k < end and ev_time[_U(k)] <= t:
+        uk = _U(k)
+        ui = _U(ev_node[uk])
+        arrived += 1
+        if v[ui] > 0 and qlen[ui] == 0:  # the usual case: a vehicle is idle here, leave at once (wait 0)
+            j = ev_dest[uk]
+            _schedule(due, due_bits, (t + tt[ui, _U(j)]) & mask, j, 1)
+            in_transit[_U(j)] += 1
+            x_count[ui, _U(j)] += 1
+            v[ui] -= 1
+            matched += 1
+        else:  # join the queue (after matching, v_i = 0 whenever p_i > 0)
+            if qlen[ui] == 0:
+                head[ui] = k
+            else:
+                nxt[_U(last[ui])] = k
+            last[ui] = k
+            qlen[ui] += 1
+            if v[ui] > 0:
+                x, w = _match(ev_node[uk], t, v, qlen, head, nxt, ev_time, ev_dest, due, due_bits, in_transit,
+                              x_count, tt, mask)
+                matched += x
+                wait += w
+        k += 1
+    return k, arrived, matched, wait
+
+
+@numba.njit(**_INLINE)
+def _record_sample(st, net, b):
+    ub = _U(b)
+    k = st.t[ub] // net.interval
+    if k < st.samples_p.shape[1]:
+        uk = _U(k)
+        for i in range(st.v.shape[1]):
+            st.samples_p[ub, uk, i] = st.qlen[ub, i]
+            st.samples_v[ub, uk, i] = st.v[ub, i]
+
+
+@numba.njit(**_INLINE)
+def _run_interval(st, net, b):
+    """Record q from the decision step on and advance to the next decision (or the horizon)."""
+    v, qlen, head, last, nxt = st.v[b], st.qlen[b], st.head[b], st.last[b], st.nxt[b]
+    ev_node, ev_time, ev_dest = st.ev_node[b], st.ev_time[b], st.ev_dest[b]
+    due, due_bits, in_transit, x_count = st.due[b], st.due_bits[b], st.in_transit[b], st.x_count[b]
+    tt, mask = net.tt, net.mask
+    k = st.ev_ptr[b]
+    end = st.n_pass[b]
+    waiting = st.waiting[b]
+    served = 0
+    wait = 0
+    acc = 0
+    t0 = st.t[b]
+    t = t0
+    next_decision = t0 - t0 % net.interval + net.interval
+    while True:
+        acc += waiting  # q[t], the post-matching queue of step t
+        t += 1
+        if t >= net.horizon:
+            st.done[b] = True
+            break
+        k, arrived, matched, w = _step(t, k, end, v, qlen, head, last, nxt, ev_node, ev_time, ev_dest, due,
+                                       due_bits, in_transit, x_count, tt, mask)
+        waiting += arrived - matched
+        served += matched
+        wait += w
+        if t == next_decision:
+            break
+    st.ev_ptr[b] = k
+    st.waiting[b] = waiting
+    st.served[b] += served
+    st.wait_served[b] += wait
+    st.t[b] = t
+    st.area[b] += acc
+    st.area_steps[b] += t - t0
+    st.last_area[b] = acc
+    st.last_steps[b] = t - t0
+    if not st.done[b]:
+        _record_sample(st, net, b)
+
+
+@numba.njit(**_INLINE)
+def check_action(st, b, y, out):
+    """0 if y is a valid decision for episode b, else 1 + the first offending origin.
+
+    ``out[i]`` receives sum_j max(y_ij, 0) over j != i (what origin i asks to send).
+    """
+    n = st.v.shape[1]
+    ub = _U(b)
+    code = 0
+    for i in range(n):
+        tot = 0
+        neg = False
+        for j in range(n):  # branch-free, so that it vectorises
+            a = y[i, j]
+            tot += max(a, 0)
+            neg |= a < 0
+        diag = y[i, i]
+        tot -= max(diag, 0)
+        out[i] = tot
+        if code == 0 and (neg or diag != 0 or tot > st.v[ub, i]):
+            code = i + 1
+    return code
+
+
+@numba.njit(**_INLINE)
+def _apply(st, net, b, y, asked):
+    """Dispatch y (clipped: see :meth:`BatchSim.step`) from the decision step of episode b."""
+    n = st.v.shape[1]
+    ub = _U(b)
+    t = st.t[ub]
+    v, due, due_bits, in_transit, y_count = st.v[ub], st.due[ub], st.due_bits[ub], st.in_transit[ub], st.y_count[ub]
+    evmt = 0.0
+    trips = 0
+    for i in range(n):
+        if asked[i] == 0:
+            continue
+        budget = v[i]
+        for j in range(n):
+            a = y[i, j]
+            if a <= 0 or i == j or budget == 0:
+                continue
+            a = min(a, budget)
+            budget -= a
+            _schedule(due, due_bits, (t + net.tt[i, j]) & net.mask, j, a)
+            in_transit[j] += a
+            y_count[i, j] += a
+            evmt += a * net.dist[i, j]
+            trips += a
+        v[i] = budget
+    st.last_evmt[ub] = evmt
+    st.last_trips[ub] = trips
+    st.evmt[ub] += evmt
+
+
+@numba.njit(**_INLINE)
+def decide_and_advance(st, net, b, y, clip, asked):
+    """Apply decision y to episode b and run it to its next decision; returns check_action's code.
+
+    ``asked`` is scratch of length n; on return it holds the row sums of y.
+    """
+    code = check_action(st, b, y, asked)
+    if code != 0 and not clip:
+        return code
+    _apply(st, net, b, y, asked)
+    _run_interval(st, net, b)
+    return code
+
+
+@numba.njit(**_INLINE)
+def moves_and_advance(st, net, b, moves, m, clip, asked):
+    """decide_and_advance for a decision given as m moves ``(origin, destination, count)``.
+
+    The compiled policies produce moves rather than a dense y, so a decision
+    costs O(moves), not O(n^2). Same checks; with ``clip`` the moves are served
+    in order until each origin's idle vehicles run out.
+    """
+    n = st.v.shape[1]
+    ub = _U(b)
+    for i in range(n):
+        asked[i] = 0
+    code = 0
+    for r in range(m):
+        j, i, a = moves[r, 0], moves[r, 1], moves[r, 2]
+        if not (0 <= j < n and 0 <= i < n) or i == j or a < 0:
+            if code == 0:
+                code = (j if 0 <= j < n else 0) + 1
+            continue
+        asked[j] += a
+    for i in range(n):
+        if code == 0 and asked[i] > st.v[ub, i]:
+            code = i + 1
+    if code != 0 and not clip:
+        return code
+    t = st.t[ub]
+    v, due, due_bits, in_transit, y_count = st.v[ub], st.due[ub], st.due_bits[ub], st.in_transit[ub], st.y_count[ub]
+    evmt = 0.0
+    trips = 0
+    for r in range(m):
+        j, i, a = moves[r, 0], moves[r, 1], moves[r, 2]
+        if not (0 <= j < n and 0 <= i < n) or i == j or a <= 0:
+            continue
+        a = min(a, v[j])
+        if a == 0:
+            continue
+        v[j] -= a
+        _schedule(due, due_bits, (t + net.tt[j, i]) & net.mask, i, a)
+        in_transit[i] += a
+        y_count[j, i] += a
+        evmt += a * net.dist[j, i]
+        trips += a
+    st.last_evmt[ub] = evmt
+    st.last_trips[ub] = trips
+    st.evmt[ub] += evmt
+    _run_interval(st, net, b)
+    return code
+
+
+@numba.njit(**_JIT)
+def advance(st, net, y, clip, status):
+    """decide_and_advance for every episode of the batch that is not done (y is (B, n, n))."""
+    asked = np.empty(st.v.shape[1], np.int64)
+    for b in range(st.t.shape[0]):
+        if st.done[b]:
+            status[b] = 0
+            continue
+        status[b] = decide_and_advance(st, net, b, y[b], clip, asked)
+
+
+@numba.njit(**_JIT)
+def load_episode(st, net, b, time, origin, dest, v0):
+    """Put an episode's passengers (in arrival order) and initial fleet into slot b; run step 0."""
+    n = st.v.shape[1]
+    N = time.shape[0]
+    st.ev_node[b, :N] = origin
+    st.ev_time[b, :N] = time
+    st.ev_dest[b, :N] = dest
+    for i in range(n):
+        st.qlen[b, i] = 0
+        st.head[b, i] = 0
+        st.last[b, i] = 0
+        st.v[b, i] = v0[i]
+        st.in_transit[b, i] = 0
+        for j in range(n):
+            st.x_count[b, i, j] = 0
+            st.y_count[b, i, j] = 0
+    # Clear what the slot's previous episode left in the ring (the bits say where); the samples
+    # need no clearing: only those of decisions reached are ever read.
+    due, due_bits = st.due[b], st.due_bits[b]
+    for slot in range(due_bits.shape[0]):
+        for word in range(due_bits.shape[1]):
+            if due_bits[slot, word] != 0:
+                due_bits[slot, word] = 0
+                for j in range(word * 64, min(word * 64 + 64, n)):
+                    due[slot, j] = 0
+    st.ev_ptr[b] = 0
+    st.n_pass[b] = N
+    st.t[b] = 0
+    st.done[b] = net.horizon <= 0
+    st.waiting[b] = 0
+    st.served[b] = 0
+    st.wait_served[b] = 0
+    st.area[b] = 0
+    st.area_steps[b] = 0
+    st.last_area[b] = 0
+    st.last_steps[b] = 0
+    st.last_evmt[b] = 0.0
+    st.last_trips[b] = 0
+    st.evmt[b] = 0.0
+    if not st.done[b]:
+        k, arrived, matched, w = _step(
+            0, 0, N, st.v[b], st.qlen[b], st.head[b], st.last[b], st.nxt[b], st.ev_node[b], st.ev_time[b],
+            st.ev_dest[b], st.due[b], st.due_bits[b], st.in_transit[b], st.x_count[b], net.tt, net.mask)
+        st.ev_ptr[b] = k
+        st.waiting[b] = arrived - matched
+        st.served[b] = matched
+        st.wait_served[b] = w
+        _record_sample(st, net, b)
+
+
+@numba.njit(**_JIT)
+def due_buckets(st, net, k_intervals, out):
+    """out[b, k, j]: vehicles reaching node j in steps t+k*Delta+1 .. t+(k+1)*Delta.
+
+    Bucket 0 holds the vehicles that will be idle at j by the next decision.
+    Slots beyond t_max are empty, so buckets past the ring are 0. Only the nodes
+    flagged in each slot's bit set are read.
+    """
+    n = st.v.shape[1]
+    R = net.mask + 1
+    for b in range(st.t.shape[0]):
+        t = st.t[b]
+        due, bits = st.due[b], st.due_bits[b]
+        for k in range(k_intervals):
+            for j in range(n):
+                out[b, k, j] = 0
+            lo = k * net.interval + 1
+            hi = min((k + 1) * net.interval, R - 1)
+            for s in range(lo, hi + 1):
+                slot = _U((t + s) & net.mask)
+                for word in range(bits.shape[1]):
+                    m = bits[slot, word]
+                    while m != 0:
+                        low = m & (~m + _ONE)
+                        j = word * 64 + _DEBRUIJN_TABLE[(low * _DEBRUIJN) >> _FIFTY_EIGHT]
+                        m ^= low
+                        out[b, k, j] += due[slot, _U(j)]
+
+
+# --------------------------------------------------------------------- results
+@dataclass(frozen=True)
+class EpisodeResult:
+    """What one episode reports (waits in seconds unless the name says otherwise)."""
+
+    arrivals: int
+    served: int
+    waiting_at_end: int
+    total_wait_s: int  # every passenger's wait: served (arrival to matching) + still waiting (to T)
+    served_wait_s: int
+    rebalance_trips: int
+    evmt_miles: float
+    occupied_miles: float
+    decisions: int
+    samples_p: np.ndarray  # (decisions, n) p_i at each decision
+    samples_v: np.ndarray  # (decisions, n) v_i at each decision
+
+    @property
+    def avg_wait_min(self) -> float:
+        """Total wait over all arrivals (the paper's 'cost of waiting' / passengers)."""
+        return self.total_wait_s / self.arrivals / 60.0 if self.arrivals else 0.0
+
+    @property
+    def total_wait_min(self) -> float:
+        return self.total_wait_s / 60.0
+
+    @property
+    def avg_evmt_per_trip(self) -> float:
+        return self.evmt_miles / self.rebalance_trips if self.rebalance_trips else 0.0
+
+    def scalars(self) -> dict[str, float | int]:
+        return {
+            "arrivals": self.arrivals, "served": self.served, "waiting_at_end": self.waiting_at_end,
+            "avg_wait_min": self.avg_wait_min, "total_wait_min": self.total_wait_min,
+            "rebalance_trips": self.rebalance_trips, "evmt_miles": self.evmt_miles,
+            "avg_evmt_per_trip": self.avg_evmt_per_trip, "occupied_miles": self.occupied_miles,
+            "avg_wait_served_min": self.served_wait_s / self.served / 60.0 if self.served else 0.0,
+        }
+
+
+class InvariantError(AssertionError):
+    """The simulator broke conservation or Little's law (a bug in the core)."""
+
+
+# ------------------------------------------------------------------ Python face
+class BatchSim:
+    """B independent episodes of one scenario, advanced decision by decision.
+
+    ``load(b, arrivals)`` starts slot b (runs step 0 and stops at the first
+    decision); ``step(y)`` applies the (B, n, n) decision and advances every
+    unfinished episode to its next decision. ``p``, ``v``, ``t``, ``done`` and
+    the ``last_*`` arrays describe the current decision state.
+    """
+
+    def __init__(self, scenario: Scenario, batch_size: int, horizon_s: int, interval_s: int, capacity: int = 0):
+        if horizon_s < 1 or interval_s < 1:
+            raise ValueError("horizon_s and interval_s must be >= 1")
+        self.scenario = scenario
+        self.n = scenario.n
+        self.fleet = scenario.fleet
+        self.horizon = int(horizon_s)
+        self.interval = int(interval_s)
+        self.decisions = -(-self.horizon // self.interval)
+        ring = ring_size(scenario.max_travel_time)
+        self.net = Net(
+            tt=np.ascontiguousarray(scenario.tt, dtype=np.int64),
+            dist=np.ascontiguousarray(scenario.dist, dtype=np.float64),
+            horizon=self.horizon, interval=self.interval, mask=ring - 1,
+        )
+        if capacity <= 0:  # room for the mean plus 6 standard deviations of the Poisson count
+            mu = scenario.expected_arrivals(self.horizon)
+            capacity = int(mu + 6 * np.sqrt(mu) + 16)
+        self.st = allocate(batch_size, self.n, ring, self.decisions, capacity)
+        self.v0 = scenario.initial_vehicles()
+        self._status = np.zeros(batch_size, np.int64)
+
+    @property
+    def batch_size(self) -> int:
+        return self.st.t.shape[0]
+
+    def _grow(self, need: int) -> None:
+        cap = max(need, int(self.st.ev_time.shape[1] * 1.25))
+        fields = {}
+        for name in ("nxt", "ev_node", "ev_time", "ev_dest"):
+            old = getattr(self.st, name)
+            new = np.zeros((old.shape[0], cap), old.dtype)
+            new[:, : old.shape[1]] = old
+            fields[name] = new
+        self.st = self.st._replace(**fields)
+
+    def load(self, b: int, arrivals: Arrivals) -> None:
+        if arrivals.count > self.st.ev_time.shape[1]:
+            self._grow(arrivals.count)
+        if arrivals.count and (arrivals.time.min() < 0 or arrivals.time.max() >= self.horizon):
+            raise ValueError("arrival steps must lie in [0, horizon)")
+        load_episode(self.st, self.net, b, arrivals.time, arrivals.origin, arrivals.dest, self.v0)
+
+    def reset(self, arrivals: list[Arrivals]) -> None:
+        if len(arrivals) != self.batch_size:
+            raise ValueError(f"expected {self.batch_size} episodes, got {len(arrivals)}")
+        for b, a in enumerate(arrivals):
+            self.load(b, a)
+
+    # decision state ---------------------------------------------------------
+    @property
+    def t(self) -> np.ndarray:
+        return self.st.t
+
+    @property
+    def done(self) -> np.ndarray:
+        return self.st.done
+
+    @property
+    def p(self) -> np.ndarray:
+        """(B, n) passengers waiting after matching."""
+        return self.st.qlen
+
+    @property
+    def v(self) -> np.ndarray:
+        """(B, n) idle vehicles after matching (the spare of each node)."""
+        return self.st.v
+
+    @property
+    def in_transit(self) -> np.ndarray:
+        return self.st.in_transit
+
+    def due(self, k_intervals: int) -> np.ndarray:
+        out = np.zeros((self.batch_size, k_intervals, self.n), np.int64)
+        due_buckets(self.st, self.net, k_intervals, out)
+        return out
+
+    @property
+    def last_queue_mean(self) -> np.ndarray:
+        """Mean of sum_i p_i over the steps of the last interval."""
+        return self.st.last_area / np.maximum(self.st.last_steps, 1)
+
+    @property
+    def last_evmt(self) -> np.ndarray:
+        return self.st.last_evmt
+
+    # stepping ---------------------------------------------------------------
+    def step(self, y: np.ndarray, clip: bool = False) -> None:
+        """Apply decisions y (B, n, n) and advance to the next decision.
+
+        With ``clip=False`` an invalid decision raises :class:`InvalidActionError`
+        (before anything is applied to that episode). With ``clip=True`` it is
+        repaired: negative entries and the diagonal count as 0 and each origin's
+        destinations are served in column order until its idle vehicles run out.
+        """
+        y = np.ascontiguousarray(y, dtype=np.int64)
+        if y.shape != (self.batch_size, self.n, self.n):
+            raise ValueError(f"y must have shape {(self.batch_size, self.n, self.n)}, got {y.shape}")
+        advance(self.st, self.net, y, clip, self._status)
+        if not clip and self._status.any():
+            b = int(np.flatnonzero(self._status)[0])
+            i = int(self._status[b]) - 1
+            raise InvalidActionError(
+                f"episode {b}, t={int(self.st.t[b])}: y from node {i} is invalid "
+                f"(row {y[b, i].tolist()}, idle v_i = {int(self.st.v[b, i])})"
+            )
+
+    # results ----------------------------------------------------------------
+    def result(self, b: int) -> EpisodeResult:
+        st = self.st
+        k = self.decisions if st.done[b] else int(st.t[b] // self.interval) + 1
+        return EpisodeResult(
+            arrivals=int(st.ev_ptr[b]),
+            served=int(st.served[b]),
+            waiting_at_end=int(st.waiting[b]),
+            total_wait_s=int(st.area[b]),
+            served_wait_s=int(st.wait_served[b]),
+            rebalance_trips=int(st.y_count[b].sum()),
+            evmt_miles=float((st.y_count[b] * self.net.dist).sum()),
+            occupied_miles=float((st.x_count[b] * self.net.dist).sum()),
+            decisions=k,
+            samples_p=st.samples_p[b, :k].copy(),
+            samples_v=st.samples_v[b, :k].copy(),
+        )
+
+    def check_invariants(self, b: int) -> None:
+        check_invariants(self.st, self.net, b, self.fleet)
+
+
+def check_invariants(st: Batch, net: Net, b: int, fleet: int) -> None:
+    """Conservation of vehicles and passengers, the ring, and Little's law, for episode b."""
+
+    def fail(msg: str) -> None:
+        raise InvariantError(f"episode slot {b}, t={int(st.t[b])}: {msg}")
+
+    v, transit = st.v[b], st.in_transit[b]
+    if (v < 0).any() or (transit < 0).any():
+        fail("negative vehicle count")
+    if int(v.sum() + transit.sum()) != fleet:
+        fail(f"vehicles not conserved: {int(v.sum())} idle + {int(transit.sum())} in transit != {fleet}")
+    if not np.array_equal(st.due[b].sum(axis=0, dtype=np.int64), transit):
+        fail("vehicles due in the ring differ from the in-transit counts")
+    p = st.qlen[b]
+    if (p < 0).any():
+        fail("negative queue length")
+    if ((p > 0) & (v > 0)).any():
+        fail("a node has both waiting passengers and idle vehicles after matching")
+    arrived = int(st.ev_ptr[b])
+    if arrived != int(st.served[b]) + int(st.waiting[b]) or int(p.sum()) != int(st.waiting[b]):
+        fail("passengers not conserved: arrived != served + waiting")
+    if int(st.x_count[b].sum()) != int(st.served[b]):
+        fail("matched trips != served passengers")
+    if np.diag(st.x_count[b]).any() or np.diag(st.y_count[b]).any():
+        fail("a trip from a node to itself")
+    if st.done[b] and arrived != int(st.n_pass[b]):
+        fail("episode ended before every passenger arrived")
+    # Walk each queue: its passengers arrived there, in FCFS order, and are as many as p_i.
+    steps = int(st.area_steps[b])
+    still = 0
+    for i in range(len(p)):
+        q, prev = int(st.head[b, i]), -1
+        for _ in range(int(p[i])):
+            if not 0 <= q < arrived or st.ev_node[b, q] != i or q <= prev:
+                fail(f"queue of node {i} is corrupt")
+            still += steps - int(st.ev_time[b, q])  # Little's law: time waited so far
+            prev, q = q, int(st.nxt[b, q])
+        if p[i] and prev != st.last[b, i]:
+            fail(f"queue of node {i} does not end at its last passenger")
+    # Little's law, exactly: sum_t q[t] = waits of the served + time waited so far by the rest.
+    if int(st.area[b]) != int(st.wait_served[b]) + still:
+        fail(f"Little's law: queue area {int(st.area[b])} != waits {int(st.wait_served[b])} + {still}")
+    evmt = float((st.y_count[b] * net.dist).sum())
+    if not np.isclose(evmt, float(st.evmt[b]), rtol=1e-9, atol=1e-9):
+        fail(f"EVMT {float(st.evmt[b])} != sum of rebalancing trips x d_ij {evmt}")

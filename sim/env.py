@@ -1,0 +1,287 @@
+"""Gymnasium environments for learning a rebalancing policy (the paper's SMDP, Section 3.2).
+
+:class:`RebalanceEnv` (registered as ``sim/Rebalance-v0``) is one episode;
+:class:`RebalanceVectorEnv` steps B episodes at once with the batched core and
+is what PPO trains on. Both share :class:`Encoding`, which defines:
+
+Observation (float32, length n * (3 + K), K = ``obs_due_intervals``), at a
+decision step after matching, in blocks of n (node order of the scenario):
+
+    [ p_i | v_i | due_i^1 | ... | due_i^K | later_i ] / (m / n)
+
+p_i passengers waiting, v_i idle vehicles, due_i^k the vehicles (occupied or
+empty) reaching node i in decision interval k (steps t+(k-1)Delta+1 ..
+t+k Delta), later_i those arriving after that. This replaces the paper's raw
+n^2 t_max departure history by what it implies for the next K decisions.
+Every count is divided by the fleet's fair share m / n, so a value of 1 means
+"one zone's share of the fleet" whatever the fleet size (the blocks v, due
+and later sum to n over all nodes); p is not bounded above.
+
+Action: ``MultiDiscrete([k + 1] * n)``. a_i = 0 keeps node i's vehicles; a_i = c
+in 1..k sends floor(dpr * v_i) idle vehicles (dpr = ``dispatch_ratio``, v_i =
+max(v_i - p_i, 0) before matching) to Neighbor(i)[c - 1], the c-th nearest
+node by travel time. A tiny epsilon (1e-9) guards the floor against binary
+rounding (0.29 * 100 must give 29). Every action is feasible. The paper gives
+no dpr; the default 0.5 lets a node spread its surplus over successive
+decisions and keep vehicles for its own next passengers (a lone idle vehicle
+never moves). For scale, a naive "send towards the longest neighbouring queue"
+rule through this action space gives, on the paper-like scenario, an average
+wait of 0.14 / 0.38 / 1.12 min at fleet 1000 and 12.6 / 5.0 / 2.6 min at 600
+for dpr 0.25 / 0.5 / 1 (MaxWeight: 0.26 and 1.9 min).
+
+Reward of a decision at step t: the paper's equation,
+
+    r = -(mean over steps t .. t+Delta-1 of sum_i p_i) - alpha * EVMT_t,
+
+where p is the post-matching queue (so the first term is, by Little's law,
+the passenger-seconds of waiting in the interval divided by Delta) and EVMT_t
+the empty miles sum_ij y_ij d_ij dispatched at t (which is the paper's
+sum_i max(v_i - p_i, 0) a_ij t_ij v, with the integer dispatch). Over an
+episode the rewards sum to -(total wait seconds) / Delta - alpha * EVMT.
+The returned reward is ``reward_scale * r`` (default 1: unscaled); ``info``
+always carries the unscaled parts.
+
+Episodes last ``horizon_s / rebalance_interval`` decisions (360) and end by
+truncation, never termination: the SMDP has no terminal state.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from sim.arrivals import sample_episode
+from sim.core import BatchSim
+from sim.scenario import Scenario, paper_like_scenario
+
+_EPS = 1e-9
+
+
+class Encoding:
+    """Observation, action and reward of the SMDP for one scenario (see the module docstring)."""
+
+    def __init__(
+        self, scenario: Scenario, alpha: float, neighbors: int, dispatch_ratio: float, obs_due_intervals: int,
+    ):
+        if not 0.0 < dispatch_ratio <= 1.0:
+            raise ValueError(f"dispatch_ratio must be in (0, 1], got {dispatch_ratio}")
+        if alpha < 0:
+            raise ValueError(f"alpha must be >= 0, got {alpha}")
+        self.scenario = scenario
+        self.n = scenario.n
+        self.alpha = float(alpha)
+        self.dpr = float(dispatch_ratio)
+        self.k_intervals = int(obs_due_intervals)
+        self.nbr = scenario.neighbors(neighbors)
+        # dest[i, a]: where action a of node i sends vehicles (a = 0: itself, i.e. nowhere).
+        self.dest = np.concatenate([np.arange(self.n)[:, None], self.nbr], axis=1)
+        self.scale = max(scenario.fleet / self.n, 1.0)
+        self.obs_dim = self.n * (3 + self.k_intervals)
+        self.single_observation_space = spaces.Box(0.0, np.inf, shape=(self.obs_dim,), dtype=np.float32)
+        self.single_action_space = spaces.MultiDiscrete(np.full(self.n, neighbors + 1, dtype=np.int64))
+
+    def observe(self, sim: BatchSim) -> np.ndarray:
+        """(B, obs_dim) observations of the current decision states of a batch."""
+        return self.observe_arrays(sim.p, sim.v, sim.due(self.k_intervals), sim.in_transit)
+
+    def observe_arrays(self, p, v, due, in_transit) -> np.ndarray:
+        """The same from a :class:`~sim.policies.base.DecisionBatch`'s arrays (due may look further ahead)."""
+        p, v, in_transit = np.asarray(p), np.asarray(v), np.asarray(in_transit)
+        due = np.asarray(due)[:, : self.k_intervals]
+        if due.shape[1] != self.k_intervals:
+            raise ValueError(f"need {self.k_intervals} intervals of vehicles due, got {due.shape[1]}")
+        later = in_transit - due.sum(axis=1)
+        obs = np.concatenate([p, v, due.reshape(len(p), -1), later], axis=1)
+        return (obs / self.scale).astype(np.float32)
+
+    def actions_to_y(self, actions: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """(B, n) actions and (B, n) idle vehicles -> (B, n, n) y."""
+        actions = np.asarray(actions, dtype=np.int64)
+        B, n = v.shape
+        amount = np.floor(self.dpr * v + _EPS).astype(np.int64)
+        amount[actions == 0] = 0
+        y = np.zeros((B, n, n), np.int64)
+        rows = np.arange(n)[None, :]
+        y[np.arange(B)[:, None], rows, self.dest[rows, actions]] = amount
+        return y
+
+    def reward_parts(self, sim: BatchSim) -> tuple[np.ndarray, np.ndarray]:
+        """(mean queue over the last interval, EVMT of the last decision), each (B,)."""
+        return sim.last_queue_mean.astype(np.float64), sim.last_evmt.copy()
+
+    def reward(self, queue: np.ndarray, evmt: np.ndarray) -> np.ndarray:
+        return -queue - self.alpha * evmt
+
+
+def _scenario_or_default(scenario: Scenario | None, model_dir, fleet: int) -> Scenario:
+    if scenario is not None and model_dir is not None:
+        raise ValueError("give scenario or model_dir, not both")
+    if model_dir is not None:
+        from sim.scenario import load_model_dir
+
+        return load_model_dir(model_dir, fleet=fleet)
+    return (scenario or paper_like_scenario()).with_fleet(fleet)
+
+
+class RebalanceEnv(gym.Env):
+    """One episode of the rebalancing SMDP (see the module docstring)."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(
+        self,
+        scenario: Scenario | None = None,
+        model_dir: str | None = None,
+        fleet: int = 1000,
+        alpha: float = 10.0,
+        neighbors: int = 15,
+        dispatch_ratio: float = 0.5,
+        rebalance_interval: int = 100,
+        horizon_s: int = 36_000,
+        obs_due_intervals: int = 3,
+        reward_scale: float = 1.0,
+    ):
+        super().__init__()
+        self.scenario = _scenario_or_default(scenario, model_dir, fleet)
+        self.enc = Encoding(self.scenario, alpha, neighbors, dispatch_ratio, obs_due_intervals)
+        self.alpha = self.enc.alpha
+        self.reward_scale = float(reward_scale)
+        self.horizon_s = int(horizon_s)
+        self.sim = BatchSim(self.scenario, 1, horizon_s, rebalance_interval)
+        self.observation_space = self.enc.single_observation_space
+        self.action_space = self.enc.single_action_space
+        self._started = False
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        ss = (options or {}).get("seed_sequence")
+        if ss is None:
+            ss = np.random.SeedSequence(int(self.np_random.integers(0, 2**63 - 1)))
+        self.sim.load(0, sample_episode(self.scenario.lam, self.horizon_s, ss))
+        self._started = True
+        return self.enc.observe(self.sim)[0], {"t": int(self.sim.t[0])}
+
+    def step(self, action):
+        if not self._started or self.sim.done[0]:
+            raise RuntimeError("call reset() before step() (the episode has ended)")
+        y = self.enc.actions_to_y(np.asarray(action)[None, :], self.sim.v)
+        self.sim.step(y)
+        queue, evmt = self.enc.reward_parts(self.sim)
+        raw = float(self.enc.reward(queue, evmt)[0])
+        info = {"t": int(self.sim.t[0]), "queue": float(queue[0]), "evmt": float(evmt[0]),
+                "trips": int(self.sim.st.last_trips[0]), "reward_raw": raw}
+        truncated = bool(self.sim.done[0])
+        if truncated:
+            info["episode_result"] = self.sim.result(0).scalars()
+        return self.enc.observe(self.sim)[0], raw * self.reward_scale, False, truncated, info
+
+
+class RebalanceVectorEnv(VectorEnv):
+    """B episodes stepped together by the batched core, auto-reset on the same step.
+
+    ``step(actions)`` with actions (B, n) returns ``(obs, rewards, terminations,
+    truncations, infos)``: obs (B, obs_dim) float32, rewards (B,) float32
+    (scaled), terminations always False, truncations True at the horizon. When an
+    episode ends, its slot is reset at once with a fresh episode and ``obs`` holds
+    the new episode's first observation; the observation it ended in is in
+    ``infos["final_obs"]``, a dense (B, obs_dim) float32 array (rows of episodes
+    that did not end equal ``obs``), with ``infos["_final_obs"]`` the (B,) mask.
+    ``infos["episode"]`` (masked by ``infos["_episode"]``) holds, per ended
+    episode: ``r`` (unscaled return), ``l`` (decisions), ``avg_wait_min``,
+    ``total_wait_min``, ``evmt_miles``, ``rebalance_trips``, ``served``,
+    ``arrivals``. ``infos["queue"]``/``infos["evmt"]`` are the unscaled reward parts.
+
+    Seeds: ``reset(seed=s)`` gives slot b the episodes of
+    ``SeedSequence(s).spawn(B)[b]``, one ``spawn(1)`` child per episode, so a run
+    is reproducible and no two episodes share passengers.
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
+
+    def __init__(
+        self,
+        num_envs: int,
+        scenario: Scenario | None = None,
+        model_dir: str | None = None,
+        fleet: int = 1000,
+        alpha: float = 10.0,
+        neighbors: int = 15,
+        dispatch_ratio: float = 0.5,
+        rebalance_interval: int = 100,
+        horizon_s: int = 36_000,
+        obs_due_intervals: int = 3,
+        reward_scale: float = 1.0,
+    ):
+        self.num_envs = int(num_envs)
+        self.scenario = _scenario_or_default(scenario, model_dir, fleet)
+        self.enc = Encoding(self.scenario, alpha, neighbors, dispatch_ratio, obs_due_intervals)
+        self.alpha = self.enc.alpha
+        self.reward_scale = float(reward_scale)
+        self.horizon_s = int(horizon_s)
+        self.sim = BatchSim(self.scenario, self.num_envs, horizon_s, rebalance_interval)
+        self.single_observation_space = self.enc.single_observation_space
+        self.single_action_space = self.enc.single_action_space
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self._slots: list[np.random.SeedSequence] = []
+        self._return = np.zeros(self.num_envs)
+        self._length = np.zeros(self.num_envs, np.int64)
+        self._started = False
+
+    def _new_episode(self, b: int) -> None:
+        ss = self._slots[b].spawn(1)[0]
+        self.sim.load(b, sample_episode(self.scenario.lam, self.horizon_s, ss))
+        self._return[b] = 0.0
+        self._length[b] = 0
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        self._slots = np.random.SeedSequence(seed).spawn(self.num_envs)
+        for b in range(self.num_envs):
+            self._new_episode(b)
+        self._started = True
+        return self.enc.observe(self.sim), {}
+
+    def step(self, actions):
+        if not self._started:
+            raise RuntimeError("call reset() before step()")
+        self.sim.step(self.enc.actions_to_y(actions, self.sim.v))
+        queue, evmt = self.enc.reward_parts(self.sim)
+        raw = self.enc.reward(queue, evmt)
+        self._return += raw
+        self._length += 1
+        truncated = self.sim.done.copy()
+        obs = self.enc.observe(self.sim)
+        infos: dict[str, Any] = {"queue": queue, "evmt": evmt}
+        if truncated.any():
+            infos["final_obs"] = obs.copy()
+            infos["_final_obs"] = truncated
+            ep = {key: np.zeros(self.num_envs) for key in (
+                "r", "l", "avg_wait_min", "total_wait_min", "evmt_miles", "rebalance_trips", "served", "arrivals")}
+            for b in np.flatnonzero(truncated):
+                res = self.sim.result(b)
+                ep["r"][b], ep["l"][b] = self._return[b], self._length[b]
+                for key in ("avg_wait_min", "total_wait_min", "evmt_miles", "rebalance_trips", "served", "arrivals"):
+                    ep[key][b] = getattr(res, key)
+                self._new_episode(b)
+            infos["episode"], infos["_episode"] = ep, truncated
+            fresh = self.enc.observe(self.sim)
+            obs[truncated] = fresh[truncated]
+        rewards = (raw * self.reward_scale).astype(np.float32)
+        return obs, rewards, np.zeros(self.num_envs, np.bool_), truncated, infos
+
+    def close_extras(self, **kwargs) -> None:
+        pass
+
+
+def env_kwargs(params, fleet: int) -> dict[str, Any]:
+    """Constructor arguments of either env from validated params (``sim`` section, top-level ``alpha``)."""
+    s = params.sim
+    return dict(
+        fleet=int(fleet), alpha=params.alpha, neighbors=s.neighbors, dispatch_ratio=s.dispatch_ratio,
+        rebalance_interval=s.rebalance_interval, horizon_s=s.horizon_s, obs_due_intervals=s.obs_due_intervals,
+    )

@@ -1,0 +1,370 @@
+"""The ``evaluate`` stage: every policy on the same test episodes, for every fleet size.
+
+    python -m sim.evaluate [--params params.yaml] [--model-dir data/model | --paper-like]
+                           [--out results/evaluate] [--fleets 1000 600] [--episodes 10]
+                           [--seed 0] [--policies MaxWeight None ...] [--ppo-dir models/ppo]
+
+Episode e (e = 0 .. eval.episodes - 1) uses the passengers of seed
+(eval.seed, e) (see :mod:`sim.arrivals`); they are drawn once and shared by
+every policy and fleet (common random numbers). Outputs, in ``--out``:
+
+* ``metrics.json``: ``{"fleets": {"<m>": {"<policy>": {avg_wait_min,
+  total_wait_min, rebalance_trips, evmt_miles, avg_evmt_per_trip,
+  rel_cost_wait, rel_evmt, arrivals, served, waiting_at_end, occupied_miles,
+  avg_wait_served_min, episodes, ci95: {metric: [lo, hi]}, [solver: {...}]}}},
+  "settings": {...}}``. Values are means over episodes. avg_wait_min is the
+  total wait of all arrivals (served passengers: arrival to matching; those
+  still waiting at the horizon: arrival to T) divided by the arrivals, as in
+  the paper (cost of waiting = average wait x passengers). rel_cost_wait and
+  rel_evmt are per-episode ratios to MaxWeight on the same passengers, then
+  averaged (null without MaxWeight, or when MaxWeight has no EVMT).
+  ci95 is the t-interval of the mean across episodes (null for one episode).
+* ``tables/fleet_<m>.csv`` and ``tables/fleet_<m>.md``: our numbers beside the
+  paper's Tables 1/2 (``pipeline/paperdata/results_fleet_<m>.csv``; PPO at the
+  top-level alpha). A directory, so that the stage's outputs do not depend on
+  ``eval.fleets``.
+* ``episodes.csv``: one row per fleet, policy and episode.
+* ``sample_paths.npz``: p_i and v_i at every decision of episode 0, per fleet
+  and policy (keys ``p/<m>/<policy>``, ``v/<m>/<policy>``, ``decision_t``,
+  ``zone_ids``), written with fixed zip timestamps so the bytes are deterministic.
+
+All files are written atomically; wall times go to stdout only, so the same
+inputs give the same bytes.
+
+PPO hook: with ``PPO`` in the policy list, :func:`policy_factories` imports
+``sim.ppo`` and calls ``sim.ppo.load_policy(ppo_dir, scenario, params)`` once
+per fleet (``scenario.fleet`` says which); it must return a
+:class:`~sim.policies.base.Policy`. Any other policy object can be passed to
+:func:`evaluate` through ``factories``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import importlib
+import io
+import math
+import sys
+import time
+import zipfile
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pipeline import params as params_mod
+from pipeline.errors import PipelineError, run_main
+from pipeline.io import atomic_outputs, dumps_json
+from pipeline.paths import MODEL_DIR
+from sim.arrivals import episode_seed_sequence, sample_episode
+from sim.core import EpisodeResult
+from sim.policies import POLICIES, Policy, PolicyConfig, make_policy
+from sim.runner import run_episodes
+from sim.scenario import PAPERDATA, Scenario, load_model_dir, paper_like_scenario
+
+OUT_DIR = Path("results/evaluate")
+PPO_DIR = Path("models/ppo")
+BASELINE = "MaxWeight"
+MAX_BATCH = 64  # episodes per core batch (memory: the vehicle ring is R x n per episode)
+
+METRICS = (
+    "avg_wait_min", "total_wait_min", "rebalance_trips", "evmt_miles", "avg_evmt_per_trip", "rel_cost_wait",
+    "rel_evmt", "arrivals", "served", "waiting_at_end", "occupied_miles", "avg_wait_served_min",
+)
+EPISODE_COLUMNS = (
+    "arrivals", "served", "waiting_at_end", "avg_wait_min", "total_wait_min", "rebalance_trips", "evmt_miles",
+    "avg_evmt_per_trip", "occupied_miles", "avg_wait_served_min",
+)
+
+PolicyFactory = Callable[[Scenario], Policy]
+
+
+@dataclass
+class Run:
+    """The episodes of one policy at one fleet size."""
+
+    fleet: int
+    policy: str
+    results: list[EpisodeResult]
+    diagnostics: dict
+    wall_s: float
+    decisions: int
+
+
+# ------------------------------------------------------------------- running
+def policy_factories(names: list[str], config: PolicyConfig, params=None, ppo_dir: Path = PPO_DIR) -> dict[str, PolicyFactory]:
+    """Factories for the named policies: the benchmarks, and PPO through ``sim.ppo.load_policy``."""
+    out: dict[str, PolicyFactory] = {}
+    for name in names:
+        if name == "PPO":
+            try:
+                ppo = importlib.import_module("sim.ppo")
+            except ModuleNotFoundError as exc:
+                raise PipelineError(f"policy PPO requested but sim.ppo is not available ({exc})") from None
+            out[name] = lambda sc, _m=ppo: _m.load_policy(Path(ppo_dir), sc, params)
+        elif name in POLICIES:
+            out[name] = lambda sc, _n=name: make_policy(_n, sc, config)
+        else:
+            raise PipelineError(f"unknown policy {name!r}; expected one of {', '.join([*POLICIES, 'PPO'])}")
+    return out
+
+
+def evaluate(
+    scenario: Scenario, fleets: list[int], factories: dict[str, PolicyFactory], episodes: int, seed: int,
+    horizon_s: int, interval_s: int, due_intervals: int = 3, clip: bool = False, log=print,
+) -> list[Run]:
+    """Run every policy at every fleet size on the same ``episodes`` test episodes."""
+    arrivals = [sample_episode(scenario.lam, horizon_s, episode_seed_sequence(seed, e)) for e in range(episodes)]
+    runs = []
+    for fleet in fleets:
+        sc = scenario.with_fleet(fleet)
+        for name, factory in factories.items():
+            policy = factory(sc)
+            policy.reset()
+            t0 = time.perf_counter()
+            results: list[EpisodeResult] = []
+            for lo in range(0, episodes, MAX_BATCH):
+                results += run_episodes(sc, policy, arrivals[lo : lo + MAX_BATCH], horizon_s, interval_s,
+                                        due_intervals=due_intervals, clip=clip)
+            wall = time.perf_counter() - t0
+            decisions = sum(r.decisions for r in results)
+            runs.append(Run(fleet, name, results, policy.diagnostics(), wall, decisions))
+            log(f"fleet {fleet:>5} {name:<13} {episodes} episodes in {wall:7.3f} s "
+                f"({1e6 * wall / max(decisions, 1):8.1f} us/decision incl. simulation); "
+                f"avg wait {np.mean([r.avg_wait_min for r in results]):8.3f} min, "
+                f"EVMT {np.mean([r.evmt_miles for r in results]):9.1f} mi")
+    return runs
+
+
+# --------------------------------------------------------------- aggregation
+def _ci95(x: np.ndarray) -> list[float] | None:
+    if len(x) < 2 or not np.isfinite(x).all():
+        return None
+    from scipy.stats import t as student_t
+
+    half = float(student_t.ppf(0.975, len(x) - 1) * x.std(ddof=1) / math.sqrt(len(x)))
+    m = float(x.mean())
+    return [_r(m - half), _r(m + half)]
+
+
+def _r(x: float) -> float:
+    return float(round(x, 6))
+
+
+def _per_episode(run: Run, base: Run | None) -> dict[str, np.ndarray]:
+    cols = {k: np.array([r.scalars()[k] for r in run.results], dtype=float) for k in EPISODE_COLUMNS}
+    if base is None:
+        nan = np.full(len(run.results), np.nan)
+        cols["rel_cost_wait"], cols["rel_evmt"] = nan, nan.copy()
+    else:
+        bw = np.array([r.total_wait_s for r in base.results], dtype=float)
+        be = np.array([r.evmt_miles for r in base.results], dtype=float)
+        w = np.array([r.total_wait_s for r in run.results], dtype=float)
+        e = np.array([r.evmt_miles for r in run.results], dtype=float)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            cols["rel_cost_wait"] = np.where(bw > 0, w / bw, np.nan)
+            cols["rel_evmt"] = np.where(be > 0, e / be, np.nan)
+    return cols
+
+
+def metrics(runs: list[Run], settings: dict) -> dict:
+    out: dict = {"fleets": {}}
+    for fleet in dict.fromkeys(r.fleet for r in runs):
+        group = [r for r in runs if r.fleet == fleet]
+        base = next((r for r in group if r.policy == BASELINE), None)
+        entry = {}
+        for run in group:
+            cols = _per_episode(run, base)
+            m = {}
+            for key in METRICS:
+                x = cols[key]
+                m[key] = _r(float(x.mean())) if np.isfinite(x).all() else None
+            m["episodes"] = len(run.results)
+            m["ci95"] = {key: _ci95(cols[key]) for key in METRICS}
+            if run.diagnostics:
+                m["solver"] = run.diagnostics
+            entry[run.policy] = m
+        out["fleets"][str(fleet)] = entry
+    out["settings"] = settings
+    return out
+
+
+# ------------------------------------------------------------------- outputs
+def paper_table(fleet: int, alpha: float) -> dict[str, dict[str, str]]:
+    """The paper's rows for this fleet (PPO at ``alpha``), keyed by algorithm; {} if none."""
+    path = PAPERDATA / f"results_fleet_{fleet}.csv"
+    if not path.exists():
+        return {}
+    rows = {}
+    with open(path, newline="") as f:
+        for row in csv.DictReader(f):
+            if row["algorithm"] == "PPO":
+                if row["alpha"] and math.isclose(float(row["alpha"]), alpha):
+                    rows["PPO"] = row
+            else:
+                rows[row["algorithm"]] = row
+    return rows
+
+
+TABLE_COLUMNS = (  # (our metric, paper column, header, format)
+    ("avg_wait_min", "avg_wait_min", "avg wait (min)", "{:.2f}"),
+    ("rebalance_trips", "rebalance_trips", "rebalance trips", "{:.0f}"),
+    ("avg_evmt_per_trip", "avg_evmt", "avg EVMT/trip (mi)", "{:.2f}"),
+    ("rel_cost_wait", "rel_cost_wait", "rel. cost of wait", "{:.2f}"),
+    ("rel_evmt", "rel_evmt", "rel. EVMT", "{:.2f}"),
+)
+
+
+def _fmt(fmt: str, x) -> str:
+    return "" if x is None or x == "" else fmt.format(float(x))
+
+
+def table_rows(fleet_metrics: dict, fleet: int, alpha: float) -> tuple[list[str], list[list[str]]]:
+    paper = paper_table(fleet, alpha)
+    header = ["algorithm"]
+    for ours, _, _, _ in TABLE_COLUMNS:
+        header += [ours, f"{ours}_paper"]
+    header += ["total_wait_min", "evmt_miles"]
+    names = list(fleet_metrics) + [a for a in paper if a not in fleet_metrics]
+    rows = []
+    for name in names:
+        m, p = fleet_metrics.get(name, {}), paper.get(name, {})
+        row = [name if name != "PPO" else f"PPO (alpha={alpha:g})"]
+        for ours, theirs, _, fmt in TABLE_COLUMNS:
+            row += [_fmt(fmt, m.get(ours)), _fmt(fmt, p.get(theirs))]
+        row += [_fmt("{:.1f}", m.get("total_wait_min")), _fmt("{:.1f}", m.get("evmt_miles"))]
+        rows.append(row)
+    return header, rows
+
+
+def table_csv(header: list[str], rows: list[list[str]]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(header)
+    w.writerows(rows)
+    return buf.getvalue()
+
+
+def table_markdown(fleet_metrics: dict, fleet: int, alpha: float, episodes: int) -> str:
+    paper = paper_table(fleet, alpha)
+    names = list(fleet_metrics) + [a for a in paper if a not in fleet_metrics]
+    head = "| algorithm | " + " | ".join(f"{h} (ours) | {h} (paper)" for _, _, h, _ in TABLE_COLUMNS) + " |"
+    lines = [
+        f"# Fleet {fleet}: our evaluation beside the paper's table",
+        "",
+        (f"Ours: mean over {episodes} test episode(s), +- the 95% half-interval across episodes; "
+         "relative columns against MaxWeight on the same passengers."),
+        "",
+        head,
+        "|" + "---|" * (1 + 2 * len(TABLE_COLUMNS)),
+    ]
+    for name in names:
+        m, p = fleet_metrics.get(name, {}), paper.get(name, {})
+        cells = [name if name != "PPO" else f"PPO (alpha={alpha:g})"]
+        for ours, theirs, _, fmt in TABLE_COLUMNS:
+            val = _fmt(fmt, m.get(ours))
+            ci = (m.get("ci95") or {}).get(ours)
+            if val and ci:
+                val += " +- " + fmt.format((ci[1] - ci[0]) / 2)
+            cells += [val, _fmt(fmt, p.get(theirs))]
+        lines.append("| " + " | ".join(cells) + " |")
+    if paper:
+        lines += ["", f"Paper: `pipeline/paperdata/results_fleet_{fleet}.csv` (one 10-hour episode, seed 0)."]
+    return "\n".join(lines) + "\n"
+
+
+def episodes_csv(runs: list[Run]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["fleet", "policy", "episode", *EPISODE_COLUMNS])
+    for run in runs:
+        for e, res in enumerate(run.results):
+            s = res.scalars()
+            w.writerow([run.fleet, run.policy, e, *(repr(float(s[k])) if isinstance(s[k], float) else s[k]
+                                                      for k in EPISODE_COLUMNS)])
+    return buf.getvalue()
+
+
+def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """Like numpy.savez, but with fixed timestamps and order so the bytes are reproducible."""
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        for name, arr in arrays.items():
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            buf = io.BytesIO()
+            np.lib.format.write_array(buf, np.ascontiguousarray(arr), allow_pickle=False)
+            zf.writestr(info, buf.getvalue())
+
+
+def sample_paths(runs: list[Run], scenario: Scenario, interval_s: int) -> dict[str, np.ndarray]:
+    decisions = max((r.results[0].decisions for r in runs), default=0)
+    arrays = {"zone_ids": np.array(scenario.zone_ids, np.int64),
+              "decision_t": np.arange(decisions, dtype=np.int64) * interval_s}
+    for run in runs:
+        arrays[f"p/{run.fleet}/{run.policy}"] = run.results[0].samples_p
+        arrays[f"v/{run.fleet}/{run.policy}"] = run.results[0].samples_v
+    return arrays
+
+
+def write_outputs(out: Path, runs: list[Run], scenario: Scenario, settings: dict, alpha: float, interval_s: int) -> dict:
+    met = metrics(runs, settings)
+    with atomic_outputs(out / "metrics.json", out / "episodes.csv", out / "sample_paths.npz", out / "tables") as tmp:
+        metrics_json, episodes, paths, tables = tmp
+        metrics_json.write_text(dumps_json(met))
+        episodes.write_text(episodes_csv(runs))
+        write_npz(paths, sample_paths(runs, scenario, interval_s))
+        tables.mkdir()
+        for f, fleet_metrics in met["fleets"].items():
+            header, rows = table_rows(fleet_metrics, int(f), alpha)
+            (tables / f"fleet_{f}.csv").write_text(table_csv(header, rows))
+            (tables / f"fleet_{f}.md").write_text(table_markdown(fleet_metrics, int(f), alpha, settings["episodes"]))
+    return met
+
+
+# ----------------------------------------------------------------------- CLI
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(prog="python -m sim.evaluate", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--params", type=Path, default=params_mod.PARAMS_FILE)
+    src = ap.add_mutually_exclusive_group()
+    src.add_argument("--model-dir", type=Path, default=None, help=f"demand model directory (default {MODEL_DIR})")
+    src.add_argument("--paper-like", action="store_true", help="use the built-in paper-like 20-zone scenario")
+    ap.add_argument("--out", type=Path, default=OUT_DIR)
+    ap.add_argument("--fleets", type=int, nargs="+", help="override eval.fleets")
+    ap.add_argument("--episodes", type=int, help="override eval.episodes")
+    ap.add_argument("--seed", type=int, help="override eval.seed")
+    ap.add_argument("--policies", nargs="+", help="override eval.policies")
+    ap.add_argument("--ppo-dir", type=Path, default=PPO_DIR, help="where sim.ppo finds its checkpoints")
+    return ap.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parse_args(sys.argv[1:] if argv is None else argv)
+    prm = params_mod.load(args.params)
+    overrides = {k: v for k, v in (("fleets", args.fleets), ("episodes", args.episodes), ("seed", args.seed),
+                                    ("policies", args.policies)) if v is not None}
+    if overrides:  # re-validate so that a bad override is reported like a bad params file
+        raw = prm.model_dump(mode="python")
+        raw["eval"].update(overrides)
+        prm = params_mod.validate(raw, Path("command line"))
+    ev, sp = prm.eval, prm.sim
+    scenario = paper_like_scenario() if args.paper_like else load_model_dir(args.model_dir or MODEL_DIR)
+    config = PolicyConfig.from_params(sp)
+    factories = policy_factories(list(ev.policies), config, prm, args.ppo_dir)
+    t0 = time.perf_counter()
+    runs = evaluate(scenario, list(ev.fleets), factories, ev.episodes, ev.seed, sp.horizon_s,
+                    sp.rebalance_interval, sp.obs_due_intervals, clip=sp.invalid_action == "clip")
+    settings = {
+        "scenario": "paper-like" if args.paper_like else str(args.model_dir or MODEL_DIR),
+        "zones": list(scenario.zone_ids),
+        "episodes": ev.episodes, "seed": ev.seed, "horizon_s": sp.horizon_s,
+        "rebalance_interval": sp.rebalance_interval, "neighbors": sp.neighbors, "alpha": prm.alpha,
+        "baseline": BASELINE,
+    }
+    write_outputs(args.out, runs, scenario, settings, prm.alpha, sp.rebalance_interval)
+    print(f"wrote {args.out}/metrics.json and tables in {time.perf_counter() - t0:.1f} s")
+
+
+if __name__ == "__main__":
+    run_main(main)

@@ -1,0 +1,96 @@
+"""Run whole episodes of a policy on the batched core.
+
+:func:`run_episodes` runs a batch of episodes (given their passengers) under a
+policy and returns one :class:`~sim.core.EpisodeResult` each, after checking
+the core's invariants. Policies with a numba kernel (None, MaxWeight,
+BackPressure, Proportional) run entirely in compiled code
+(:func:`run_compiled`); any other policy, e.g. CostSensitive or PPO, is asked
+for each decision through ``decide_batch``. Both paths produce identical
+results for the kernel policies (tested).
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from sim.arrivals import Arrivals
+from sim.core import BatchSim, EpisodeResult, InvalidActionError, moves_and_advance
+from sim.policies.backpressure import KERNEL_CODE as BP
+from sim.policies.backpressure import backpressure_kernel
+from sim.policies.base import DecisionBatch, Policy
+from sim.policies.maxweight import KERNEL_CODE as MW
+from sim.policies.maxweight import maxweight_kernel
+from sim.policies.proportional import KERNEL_CODE as PROP
+from sim.policies.proportional import proportional_kernel
+
+
+@numba.njit(cache=True, nogil=True)
+def _run_compiled(st, net, code, nbr, beta, clip, status, fleet):
+    """Run every episode of the batch to its horizon under kernel policy ``code``."""
+    B, n = st.v.shape
+    k = nbr.shape[1]
+    need = np.empty(n, np.int64)  # scratch: the kernels consume their copies of p and v
+    spare = np.empty(n, np.int64)
+    asked = np.zeros(n, np.int64)
+    scratch = np.empty((2, k), np.int64)
+    moves = np.zeros((max(fleet, n * k) + 1, 3), np.int64)
+    for b in range(B):
+        status[b] = 0
+        qlen, v = st.qlen[b], st.v[b]
+        while not st.done[b]:
+            for i in range(n):
+                need[i] = qlen[i]
+                spare[i] = v[i]
+            m = 0
+            if code == MW:
+                m = maxweight_kernel(need, spare, nbr, moves)
+            elif code == BP:
+                m = backpressure_kernel(need, spare, nbr, net.dist, beta, moves)
+            elif code == PROP:
+                m = proportional_kernel(need, spare, nbr, moves, scratch)
+            s = moves_and_advance(st, net, b, moves, m, clip, asked)
+            if s != 0 and not clip:
+                status[b] = s
+                break
+
+
+def run_compiled(sim: BatchSim, policy: Policy, clip: bool = False) -> None:
+    status = np.zeros(sim.batch_size, np.int64)
+    beta = float(getattr(policy, "beta", 0.0))
+    _run_compiled(sim.st, sim.net, int(policy.kernel_code), policy.nbr, beta, clip, status, int(sim.fleet))
+    if status.any():
+        b = int(np.flatnonzero(status)[0])
+        raise InvalidActionError(f"{policy.name}: invalid decision in episode {b} from node {int(status[b]) - 1}")
+
+
+def decision_batch(sim: BatchSim, due_intervals: int) -> DecisionBatch:
+    return DecisionBatch(
+        t=sim.t.copy(), p=sim.p, v=sim.v.copy(), in_transit=sim.in_transit.copy(),
+        due=sim.due(due_intervals), fleet=sim.fleet, active=~sim.done,
+    )
+
+
+def run_python(sim: BatchSim, policy: Policy, due_intervals: int = 3, clip: bool = False) -> None:
+    due_intervals = max(due_intervals, int(getattr(policy, "due_intervals", 0)))
+    while not sim.done.all():
+        y = policy.decide_batch(decision_batch(sim, due_intervals))
+        sim.step(y, clip=clip)
+
+
+def run_episodes(
+    scenario, policy: Policy, arrivals: list[Arrivals], horizon_s: int, interval_s: int,
+    due_intervals: int = 3, compiled: bool = True, clip: bool = False, check: bool = True,
+) -> list[EpisodeResult]:
+    """Run one episode per entry of ``arrivals`` (as one batch) and return their results."""
+    sim = BatchSim(scenario, len(arrivals), horizon_s, interval_s,
+                   capacity=max([a.count for a in arrivals] + [1]))
+    sim.reset(arrivals)
+    if compiled and policy.kernel_code is not None:
+        run_compiled(sim, policy, clip=clip)
+    else:
+        run_python(sim, policy, due_intervals, clip=clip)
+    if check:
+        for b in range(sim.batch_size):
+            sim.check_invariants(b)
+    return [sim.result(b) for b in range(sim.batch_size)]

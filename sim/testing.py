@@ -1,0 +1,45 @@
+"""Small scenarios and hand-made arrivals for tests (not used by the pipeline)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sim.arrivals import Arrivals
+from sim.scenario import Scenario
+
+
+def random_scenario(seed: int, n: int = 4, fleet: int = 20, max_tt: int = 120, rate: float = 0.2) -> Scenario:
+    """n zones with random rates (total ``rate`` per second), travel times 1..max_tt s and distances."""
+    rng = np.random.default_rng(seed)
+    lam = rng.random((n, n)) * (rng.random((n, n)) < 0.8)
+    np.fill_diagonal(lam, 0.0)
+    if lam.sum() == 0:
+        lam[0, 1] = 1.0
+    lam *= rate / lam.sum()
+    tt = rng.integers(1, max_tt + 1, size=(n, n))
+    np.fill_diagonal(tt, 0)
+    dist = np.round(tt / 360.0 + rng.random((n, n)) * 0.05, 4)
+    np.fill_diagonal(dist, 0.0)
+    return Scenario(
+        zone_ids=tuple(range(1, n + 1)), names=tuple(f"z{i}" for i in range(1, n + 1)), lam=lam,
+        tt=tt.astype(np.int64), dist=dist, speed_mph=10.0, fleet=fleet, source=f"random-{seed}",
+    )
+
+
+def line_scenario(tt: list[list[int]], fleet: int, lam: float = 0.1) -> Scenario:
+    """A hand-made network: the given travel times, d_ij = t_ij / 100 miles, uniform rates."""
+    tt_a = np.array(tt, dtype=np.int64)
+    n = len(tt_a)
+    lam_a = np.full((n, n), lam / max(n * (n - 1), 1))
+    np.fill_diagonal(lam_a, 0.0)
+    return Scenario(
+        zone_ids=tuple(range(1, n + 1)), names=tuple(f"z{i}" for i in range(1, n + 1)), lam=lam_a,
+        tt=tt_a, dist=tt_a / 100.0, speed_mph=36.0, fleet=fleet, source="hand-made",
+    )
+
+
+def arrivals(rows: list[tuple[int, int, int]]) -> Arrivals:
+    """Arrivals from (step, origin, destination) triples, sorted by step (stable)."""
+    rows = sorted(rows, key=lambda r: r[0])
+    a = np.array(rows, dtype=np.int32).reshape(-1, 3)
+    return Arrivals(time=a[:, 0].copy(), origin=a[:, 1].copy(), dest=a[:, 2].copy())

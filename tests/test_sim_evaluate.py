@@ -1,0 +1,153 @@
+"""The evaluate stage end to end on a tiny demand model: schema, tables, determinism, PPO hook."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+import types
+
+import numpy as np
+import pytest
+import yaml
+
+from pipeline.errors import PipelineError
+from sim import evaluate
+from sim.policies import MaxWeight, PolicyConfig
+from sim.scenario import write_model_dir
+from sim.testing import random_scenario
+from tests.helpers import REPO
+
+POLICY_KEYS = {
+    "avg_wait_min", "total_wait_min", "rebalance_trips", "evmt_miles", "avg_evmt_per_trip", "rel_cost_wait",
+    "rel_evmt", "arrivals", "served", "waiting_at_end", "ci95",
+}
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    root = tmp_path_factory.mktemp("eval")
+    model = write_model_dir(random_scenario(31, n=5, rate=0.4, max_tt=300), root / "model")
+    raw = yaml.safe_load((REPO / "params.yaml").read_text())
+    raw["sim"].update(horizon_s=3000, neighbors=3)
+    raw["eval"].update(episodes=3, fleets=[90, 60])
+    params = root / "params.yaml"
+    params.write_text(yaml.safe_dump(raw))
+    return root, model, params
+
+
+def _run(setup, out, *extra):
+    _, model, params = setup
+    evaluate.main(["--params", str(params), "--model-dir", str(model), "--out", str(out), *extra])
+    return json.loads((out / "metrics.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def result(setup):
+    out = setup[0] / "out"
+    return out, _run(setup, out)
+
+
+def test_metrics_schema(result):
+    _, met = result
+    assert list(met["fleets"]) == ["90", "60"]
+    for fleet, entry in met["fleets"].items():
+        assert list(entry) == ["MaxWeight", "BackPressure", "Proportional", "CostSensitive", "None"]
+        for name, m in entry.items():
+            assert POLICY_KEYS <= set(m), (fleet, name)
+            assert m["episodes"] == 3
+            lo, hi = m["ci95"]["avg_wait_min"]
+            assert lo <= m["avg_wait_min"] <= hi
+        assert entry["MaxWeight"]["rel_cost_wait"] == 1.0 and entry["MaxWeight"]["rel_evmt"] == 1.0
+        assert entry["None"]["rebalance_trips"] == 0 and entry["None"]["rel_evmt"] == 0.0
+        assert "solver" in entry["CostSensitive"] and entry["CostSensitive"]["solver"]["failed"] == 0
+        # common random numbers: every policy and fleet sees the same arrivals
+        assert len({m["arrivals"] for m in entry.values()}) == 1
+        for m in entry.values():
+            assert m["arrivals"] == pytest.approx(m["served"] + m["waiting_at_end"])
+    assert met["fleets"]["60"]["None"]["avg_wait_min"] > met["fleets"]["90"]["MaxWeight"]["avg_wait_min"] > 0
+    assert met["settings"]["episodes"] == 3 and met["settings"]["horizon_s"] == 3000
+
+
+def test_tables_carry_the_papers_numbers(result):
+    out, met = result
+    rows = list(csv.DictReader((out / "tables" / "fleet_90.csv").open()))
+    by = {r["algorithm"]: r for r in rows}
+    assert float(by["None"]["avg_wait_min"]) == pytest.approx(met["fleets"]["90"]["None"]["avg_wait_min"], abs=0.01)
+    assert all(r["avg_wait_min_paper"] == "" for r in rows)  # the paper has no fleet of 90
+    assert "| MaxWeight |" in (out / "tables" / "fleet_90.md").read_text()
+    # the paper's columns, as the stage writes them for fleets 1000 and 600
+    for fleet, mw_wait, ppo_wait in ((1000, "0.56", "0.36"), (600, "4.29", "1.79")):
+        header, rows = evaluate.table_rows(met["fleets"]["90"], fleet, 10.0)
+        by = {r[0]: dict(zip(header, r)) for r in rows}
+        assert by["MaxWeight"]["avg_wait_min_paper"] == mw_wait
+        assert by["PPO (alpha=10)"]["avg_wait_min_paper"] == ppo_wait and by["PPO (alpha=10)"]["avg_wait_min"] == ""
+        assert by["MaxWeight"]["avg_wait_min"] == f"{met['fleets']['90']['MaxWeight']['avg_wait_min']:.2f}"
+    header, rows = evaluate.table_rows(met["fleets"]["90"], 1000, 100.0)
+    assert {r[0]: dict(zip(header, r)) for r in rows}["PPO (alpha=100)"]["rebalance_trips_paper"] == "18437"
+    md = evaluate.table_markdown(met["fleets"]["90"], 1000, 10.0, 3)
+    assert "| CostSensitive |" in md and "37197" in md and "+-" in md
+
+
+def test_episode_rows_and_sample_paths(result, setup):
+    out, met = result
+    rows = list(csv.DictReader((out / "episodes.csv").open()))
+    assert len(rows) == 2 * 5 * 3
+    mean = np.mean([float(r["avg_wait_min"]) for r in rows if r["fleet"] == "60" and r["policy"] == "Proportional"])
+    assert mean == pytest.approx(met["fleets"]["60"]["Proportional"]["avg_wait_min"], abs=1e-6)
+    with np.load(out / "sample_paths.npz") as z:
+        assert z["p/60/MaxWeight"].shape == (30, 5) and z["decision_t"][-1] == 2900
+        assert z["zone_ids"].tolist() == [1, 2, 3, 4, 5]
+
+
+def test_same_inputs_same_bytes(result, setup):
+    out, _ = result
+    again = setup[0] / "again"
+    _run(setup, again)
+    files = sorted(p.relative_to(out) for p in out.rglob("*") if p.is_file())
+    assert len(files) == 3 + 4
+    for f in files:
+        assert (out / f).read_bytes() == (again / f).read_bytes(), f
+
+
+def test_overrides_and_ppo_hook(setup, monkeypatch):
+    calls = []
+
+    class FakePPO(MaxWeight):
+        name = "PPO"
+
+    def load_policy(path, scenario, params):
+        calls.append((path.name, scenario.fleet, params.alpha))
+        return FakePPO(scenario, PolicyConfig.from_params(params.sim))
+
+    monkeypatch.setitem(sys.modules, "sim.ppo", types.SimpleNamespace(load_policy=load_policy))
+    out = setup[0] / "ppo"
+    met = _run(setup, out, "--fleets", "60", "--episodes", "2", "--policies", "MaxWeight", "PPO",
+               "--ppo-dir", str(setup[0] / "ckpt"))
+    assert calls == [("ckpt", 60, 10.0)]
+    m = met["fleets"]["60"]
+    assert list(m) == ["MaxWeight", "PPO"] and m["PPO"]["episodes"] == 2
+    assert m["PPO"]["total_wait_min"] == m["MaxWeight"]["total_wait_min"]  # same policy, same passengers
+    assert sorted(p.name for p in (out / "tables").iterdir()) == ["fleet_60.csv", "fleet_60.md"]
+    assert "| PPO (alpha=10) |" in (out / "tables" / "fleet_60.md").read_text()
+
+
+def test_bad_input_is_a_clear_error_and_writes_nothing(setup):
+    root = setup[0]
+    with pytest.raises(PipelineError, match="eval.policies"):
+        _run(setup, root / "bad1", "--policies", "Foo")
+    with pytest.raises(PipelineError, match="sim.neighbors"):
+        _run(setup, root / "bad2", "--params", str(REPO / "params.yaml"))  # k = 15 > n - 1 = 4
+    with pytest.raises(PipelineError, match="not found"):
+        evaluate.main(["--params", str(setup[2]), "--model-dir", str(root / "nowhere"), "--out", str(root / "bad3")])
+    assert not any((root / d).exists() for d in ("bad1", "bad2", "bad3"))
+
+
+def test_command_line_exit_status(setup):
+    root, _, params = setup
+    proc = subprocess.run(  # noqa: PLW1510 (the exit status is what is tested)
+        [sys.executable, "-m", "sim.evaluate", "--params", str(params), "--model-dir", str(root / "missing")],
+        cwd=REPO, capture_output=True, text=True,
+    )
+    assert proc.returncode == 2 and "error:" in proc.stderr and "missing" in proc.stderr
