@@ -125,3 +125,37 @@ stages:
     outs:
       - reports/fits.html:
           cache: false
+
+  evaluate:
+    cmd: python -m sim.evaluate
+    deps:
+      - sim/__init__.py
+      - sim/arrivals.py
+      - sim/core.py
+      - sim/runner.py
+      - sim/scenario.py
+      - sim/evaluate.py
+      - sim/policies
+      - pipeline/params.py
+      - pipeline/io.py
+      - pipeline/paperdata/results_fleet_1000.csv
+      - pipeline/paperdata/results_fleet_600.csv
+      - data/model/zones.csv
+      - data/model/arrival_rate_per_s.csv
+      - data/model/travel_time_s.csv
+      - data/model/distance_miles.csv
+      - data/model/model.json
+    params:
+      - alpha
+      - sim
+      - eval
+    outs:
+      - results/evaluate/episodes.csv:
+          cache: false
+      - results/evaluate/sample_paths.npz:
+          cache: false
+      - results/evaluate/tables:
+          cache: false
+    metrics:
+      - results/evaluate/metrics.json:
+          cache: false
