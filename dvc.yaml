@@ -126,9 +126,49 @@ stages:
       - reports/fits.html:
           cache: false
 
-  evaluate:
-    cmd: python -m sim.evaluate
+  train:
+    cmd: python -m sim.ppo
     deps:
+      - sim/ppo.py
+      - sim/env.py
+      - sim/arrivals.py
+      - sim/core.py
+      - sim/runner.py
+      - sim/scenario.py
+      - sim/policies
+      - pipeline/params.py
+      - data/model/zones.csv
+      - data/model/arrival_rate_per_s.csv
+      - data/model/travel_time_s.csv
+      - data/model/distance_miles.csv
+      - data/model/model.json
+    params:
+      - seed
+      - alpha
+      - sim
+      - eval.fleets
+      - ppo.profile
+      - ppo.iterations
+      - ppo.episodes_per_iteration
+      - ppo.epochs
+      - ppo.minibatch
+      - ppo.lr
+      - ppo.checkpoint_every
+      - ppo.validation_episodes
+    outs:
+      # persist: a killed run resumes from its checkpoint instead of starting over
+      - models/ppo:
+          persist: true
+      - dvclive/train:
+          persist: true
+          cache: false
+
+  evaluate:
+    cmd: python -m sim.evaluate --ppo-dir models/ppo
+    deps:
+      - models/ppo
+      - sim/ppo.py
+      - sim/env.py
       - sim/__init__.py
       - sim/arrivals.py
       - sim/core.py
@@ -159,3 +199,70 @@ stages:
     metrics:
       - results/evaluate/metrics.json:
           cache: false
+
+  sweep:
+    cmd: python -m sim.sweep
+    deps:
+      - sim/sweep.py
+      - sim/ppo.py
+      - sim/env.py
+      - sim/evaluate.py
+      - sim/arrivals.py
+      - sim/core.py
+      - sim/runner.py
+      - sim/scenario.py
+      - sim/policies
+      - pipeline/params.py
+      - data/model/zones.csv
+      - data/model/arrival_rate_per_s.csv
+      - data/model/travel_time_s.csv
+      - data/model/distance_miles.csv
+      - data/model/model.json
+    params:
+      - seed
+      - sim
+      - eval.episodes
+      - eval.seed
+      - ppo.profile
+      - ppo.episodes_per_iteration
+      - ppo.epochs
+      - ppo.minibatch
+      - ppo.lr
+      - ppo.checkpoint_every
+      - ppo.validation_episodes
+      - ppo.sweep
+    outs:
+      - models/sweep:
+          persist: true
+    metrics:
+      - results/sweep/metrics.json:
+          cache: false
+
+  report_results:
+    cmd: python -m reports.report_results
+    deps:
+      - reports/report_results.py
+      - reports/html.py
+      - reports/figures.py
+      - reports/templates/base.html.j2
+      - reports/templates/results.html.j2
+      - sim/fluid.py
+      - pipeline/paperdata/results_fleet_1000.csv
+      - pipeline/paperdata/results_fleet_600.csv
+      - data/model
+      - results/evaluate/metrics.json
+      - results/evaluate/sample_paths.npz
+      - results/sweep/metrics.json
+      - models/ppo
+      - dvclive/train
+    params:
+      - alpha
+    outs:
+      - reports/results.html:
+          cache: false
+
+plots:
+  - dvclive/train/fleet_1000/plots/metrics:
+      x: step
+  - dvclive/train/fleet_600/plots/metrics:
+      x: step

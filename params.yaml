@@ -66,4 +66,19 @@ eval:
   episodes: 10                     # test episodes per policy and fleet (seeds eval.seed, episode 0..N-1)
   seed: 0
   fleets: [1000, 600]
-  policies: [MaxWeight, BackPressure, Proportional, CostSensitive, None]  # add PPO once trained
+  policies: [PPO, MaxWeight, BackPressure, Proportional, CostSensitive, None]
+
+ppo:
+  profile: default                 # default (~5 min per policy) | paper (the paper's Table 3) | smoke (tests)
+  iterations: null                 # null keeps the profile's value; e.g. -S ppo.iterations=500
+  episodes_per_iteration: null     # each iteration runs this many whole 10-hour episodes (360 decisions each)
+  epochs: null
+  minibatch: null
+  lr: null
+  checkpoint_every: null           # iterations between checkpoints (and validation against MaxWeight)
+  validation_episodes: null
+  workers: 2                       # policies trained in parallel, one process (one core) each
+  sweep:                           # the paper's trade-off: one PPO policy per alpha at one fleet size
+    alphas: [0.01, 0.1, 1, 10, 100, 1000]
+    fleet: 1000
+    iterations: 150                # null keeps the profile's value

@@ -217,6 +217,34 @@ class EvalParams(Section):
         return v
 
 
+# ---------------------------------------------------------------------------- ppo
+class SweepParams(Section):
+    alphas: list[NonNegFloat] = [0.01, 0.1, 1.0, 10.0, 100.0, 1000.0]
+    fleet: PosInt = 1000
+    iterations: PosInt | None = None   # None: the profile's
+
+    @field_validator("alphas")
+    @classmethod
+    def _alphas(cls, v: list) -> list:
+        if not v or len(set(v)) != len(v):
+            raise ValueError(f"expected a non-empty list of distinct values, got {v}")
+        return v
+
+
+class PPOParams(Section):
+    profile: Literal["default", "paper", "smoke"] = "default"
+    # Overrides of the profile's values (None: keep the profile's), see sim/ppo.py.
+    iterations: PosInt | None = None
+    episodes_per_iteration: PosInt | None = None
+    epochs: PosInt | None = None
+    minibatch: PosInt | None = None
+    lr: PosFloat | None = None
+    checkpoint_every: PosInt | None = None
+    validation_episodes: PosInt | None = None
+    workers: Annotated[int, Field(ge=1, le=64)] = 2  # training processes run in parallel
+    sweep: SweepParams = SweepParams()
+
+
 # --------------------------------------------------------------------------- root
 class Params(Section):
     seed: Annotated[int, Field(ge=0)] = 0
@@ -230,6 +258,7 @@ class Params(Section):
     report: ReportParams = ReportParams()
     sim: SimParams = SimParams()
     eval: EvalParams = EvalParams()
+    ppo: PPOParams = PPOParams()
 
 
 def _format_errors(exc: ValidationError, path: Path) -> str:

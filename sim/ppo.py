@@ -1,0 +1,603 @@
+"""PPO for the rebalancing SMDP (paper Section 4), CleanRL-style in one file.
+
+The agent sees the observation of :class:`sim.env.Encoding` and chooses, for
+every node i, one of itself (keep) or its k nearest neighbours; the env sends
+floor(dpr * spare_i) vehicles there. Reward per decision is the paper's
+-sum_i p_i - alpha * EVMT (see ``sim/env.py``).
+
+Algorithm (Schulman et al. 2017, as the paper's Algorithm 1), with the usual
+details that make it work:
+
+* rollouts of whole episodes: each iteration runs ``episodes_per_iteration``
+  fresh 10-hour episodes in the batched vector env (360 decisions each), with
+  seeds derived from ``seed`` and the iteration number, so a run resumed from a
+  checkpoint continues exactly as if it had not stopped;
+* generalised advantage estimation (gamma, lambda) with the value of the final
+  observation bootstrapped at the horizon: the episode is *truncated* there,
+  not terminated (the SMDP has no terminal state), see :func:`gae`;
+* the clipped surrogate, a (clipped) value loss, an entropy bonus, Adam,
+  global gradient-norm clipping, optional linear learning-rate annealing;
+* separate policy and value networks (two tanh layers each, 256 units in the
+  paper) initialised by PyTorch's default uniform (as the paper), except the
+  policy's output layer, scaled down so that the first policy is near uniform;
+* observation normalisation by running mean and variance, and reward scaling by
+  the running standard deviation of the discounted return (rewards span five
+  orders of magnitude across the paper's alpha from 0.01 to 1000);
+* every ``checkpoint_every`` iterations the greedy policy is evaluated on
+  validation episodes (seeds apart from the test seeds) against MaxWeight on the
+  same passengers; the policy with the best validation objective
+  (total wait / Delta + alpha * EVMT, the negated episode reward) is kept.
+
+Profiles (``ppo.profile``): ``paper`` is the paper's settings (2,000 iterations
+of about 4,000 decisions, rounded to 11 whole episodes = 3,960; 30 epochs;
+minibatch 128; Adam 3e-4; gamma 0.99; 2 x 256 tanh); ``default`` is sized for a
+whole ``dvc repro`` within 30 minutes on 2 cores; ``smoke`` is for tests.
+
+Stage ``train`` (``python -m sim.ppo``): one policy per fleet in ``eval.fleets``
+at the top-level ``alpha``, into ``models/ppo/fleet_<m>/`` (``policy.pt``, the
+kept policy; ``checkpoint.pt``, the resumable state), training curves logged
+with DVCLive into ``dvclive/train/fleet_<m>/``. A killed run resumes from its
+last checkpoint when restarted with the same settings. Checkpoints hold only
+tensors and plain values and load with ``torch.load(..., weights_only=True)``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from pipeline.errors import PipelineError, run_main
+
+PROFILES: dict[str, dict] = {
+    # The paper's Table 3: 2,000 iterations of ~4,000 decisions (11 whole episodes), 30 epochs, minibatch 128.
+    "paper": dict(iterations=2000, episodes_per_iteration=11, epochs=30, minibatch=128, lr=3e-4,
+                  checkpoint_every=20),
+    # ~5 minutes per policy on one core: fewer, larger-step epochs learn faster per second of CPU.
+    "default": dict(iterations=250, episodes_per_iteration=8, epochs=4, minibatch=256, lr=1e-3,
+                    checkpoint_every=10),
+    # For tests: seconds, not minutes.
+    "smoke": dict(iterations=2, episodes_per_iteration=2, epochs=1, minibatch=128, lr=1e-3, hidden=32,
+                  checkpoint_every=1, validation_episodes=1),
+}
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """Hyper-parameters of one training run (see the module docstring)."""
+
+    iterations: int = 250
+    episodes_per_iteration: int = 8
+    epochs: int = 4
+    minibatch: int = 256
+    lr: float = 1e-3
+    anneal_lr: bool = False
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_coef: float = 0.2
+    clip_value: bool = True
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    hidden: int = 256
+    layers: int = 2
+    norm_obs: bool = True
+    norm_reward: bool = True
+    checkpoint_every: int = 10
+    validation_episodes: int = 4
+    validation_seed: int = 10_000
+
+    @classmethod
+    def from_profile(cls, profile: str, **overrides) -> "PPOConfig":
+        if profile not in PROFILES:
+            raise PipelineError(f"ppo.profile: unknown profile {profile!r}; expected one of {', '.join(PROFILES)}")
+        values = {**PROFILES[profile], **{k: v for k, v in overrides.items() if v is not None}}
+        return cls(**values)
+
+    def digest(self) -> str:
+        return hashlib.sha256(json.dumps(dataclasses.asdict(self), sort_keys=True).encode()).hexdigest()[:16]
+
+
+# ------------------------------------------------------------------ normalisers
+class RunningMeanStd:
+    """Running mean and variance (Chan et al. parallel update), as tensors for checkpoints."""
+
+    def __init__(self, shape: tuple[int, ...] = ()):
+        self.mean = np.zeros(shape, np.float64)
+        self.var = np.ones(shape, np.float64)
+        self.count = 1e-4
+
+    def update(self, x: np.ndarray) -> None:
+        x = np.asarray(x, np.float64)
+        b_mean, b_var, b_count = x.mean(axis=0), x.var(axis=0), x.shape[0]
+        delta = b_mean - self.mean
+        total = self.count + b_count
+        self.mean = np.asarray(self.mean + delta * b_count / total)
+        m2 = self.var * self.count + b_var * b_count + delta**2 * self.count * b_count / total
+        self.var = np.asarray(m2 / total)
+        self.count = total
+
+    def state(self) -> dict:
+        return {"mean": torch.from_numpy(self.mean.copy()), "var": torch.from_numpy(self.var.copy()),
+                "count": float(self.count)}
+
+    def load(self, state: dict) -> None:
+        self.mean = state["mean"].numpy().astype(np.float64)
+        self.var = state["var"].numpy().astype(np.float64)
+        self.count = float(state["count"])
+
+
+def normalize_obs(obs: np.ndarray, rms: RunningMeanStd | None) -> np.ndarray:
+    if rms is None:
+        return obs.astype(np.float32)
+    return np.clip((obs - rms.mean) / np.sqrt(rms.var + 1e-8), -10.0, 10.0).astype(np.float32)
+
+
+# ------------------------------------------------------------------------ agent
+def _mlp(sizes: list[int], out_scale: float) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for a, b in zip(sizes[:-2], sizes[1:-1]):
+        layers += [nn.Linear(a, b), nn.Tanh()]
+    last = nn.Linear(sizes[-2], sizes[-1])
+    with torch.no_grad():
+        last.weight.mul_(out_scale)
+        last.bias.zero_()
+    return nn.Sequential(*layers, last)
+
+
+class Agent(nn.Module):
+    """Separate policy and value networks; the policy outputs n categorical heads of C choices."""
+
+    def __init__(self, obs_dim: int, n_nodes: int, n_choices: int, hidden: int = 256, layers: int = 2):
+        super().__init__()
+        self.n_nodes, self.n_choices = n_nodes, n_choices
+        self.actor = _mlp([obs_dim] + [hidden] * layers + [n_nodes * n_choices], out_scale=0.01)
+        self.critic = _mlp([obs_dim] + [hidden] * layers + [1], out_scale=1.0)
+
+    def logits(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.actor(obs).view(-1, self.n_nodes, self.n_choices)
+
+    def value(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.critic(obs).squeeze(-1)
+
+    def act(self, obs: torch.Tensor, action: torch.Tensor | None = None, generator: torch.Generator | None = None):
+        """(action, log-prob, entropy, value); samples when ``action`` is None."""
+        logits = self.logits(obs)
+        logp_all = torch.log_softmax(logits, dim=-1)
+        if action is None:
+            u = torch.rand(logits.shape[:-1], generator=generator)
+            cdf = logp_all.exp().cumsum(-1)
+            action = torch.searchsorted(cdf, u.unsqueeze(-1)).squeeze(-1).clamp_(max=self.n_choices - 1)
+        logp = logp_all.gather(-1, action.unsqueeze(-1)).squeeze(-1).sum(-1)
+        entropy = -(logp_all.exp() * logp_all).sum(-1).sum(-1)
+        return action, logp, entropy, self.value(obs)
+
+    def greedy(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.logits(obs).argmax(-1)
+
+
+# -------------------------------------------------------------------------- GAE
+def gae(
+    rewards: np.ndarray, values: np.ndarray, next_values: np.ndarray, terminated: np.ndarray, ended: np.ndarray,
+    gamma: float, lam: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Generalised advantage estimates and returns for (T, B) rollouts.
+
+    ``next_values[t]`` is V of the state reached after step t: for a step that
+    ends an episode by truncation it is V(final observation), the bootstrap;
+    ``terminated`` steps bootstrap nothing; ``ended`` (terminated or truncated)
+    stops the advantage from flowing across the episode boundary.
+
+        delta_t = r_t + gamma * (1 - terminated_t) * next_values_t - values_t
+        A_t     = delta_t + gamma * lam * (1 - ended_t) * A_{t+1}
+    """
+    T = rewards.shape[0]
+    adv = np.zeros_like(rewards, dtype=np.float64)
+    last = np.zeros(rewards.shape[1:], np.float64)
+    for t in range(T - 1, -1, -1):
+        delta = rewards[t] + gamma * (1.0 - terminated[t]) * next_values[t] - values[t]
+        last = delta + gamma * lam * (1.0 - ended[t]) * last
+        adv[t] = last
+    return adv, adv + values
+
+
+# ----------------------------------------------------------------------- policy
+class PPOPolicy:
+    """A trained agent behind the simulator's policy interface (greedy actions)."""
+
+    name = "PPO"
+    kernel_code = None
+
+    def __init__(self, agent: Agent, obs_rms: RunningMeanStd | None, encoding):
+        self.agent = agent.eval()
+        self.obs_rms = obs_rms
+        self.enc = encoding
+        self.scenario = encoding.scenario
+        self.n = encoding.n
+        self.nbr = encoding.nbr
+        self.due_intervals = encoding.k_intervals
+
+    def reset(self) -> None:
+        pass
+
+    def diagnostics(self) -> dict:
+        return {}
+
+    def actions(self, p, v, due, in_transit) -> np.ndarray:
+        obs = normalize_obs(self.enc.observe_arrays(p, v, due, in_transit), self.obs_rms)
+        with torch.no_grad():
+            return self.agent.greedy(torch.from_numpy(obs)).numpy()
+
+    def decide_batch(self, db) -> np.ndarray:
+        a = self.actions(db.p, db.v, db.due, db.in_transit)
+        y = self.enc.actions_to_y(a, db.v)
+        if db.active is not None:
+            y[~db.active] = 0
+        return y
+
+    def decide(self, d) -> np.ndarray:
+        a = self.actions(d.p[None], d.v[None], d.due[None], d.in_transit[None])
+        return self.enc.actions_to_y(a, d.v[None])[0]
+
+
+# ------------------------------------------------------------------- training
+@dataclass
+class EnvSpec:
+    """What the env needs besides the scenario (from the ``sim`` params and ``alpha``)."""
+
+    alpha: float
+    neighbors: int
+    dispatch_ratio: float
+    rebalance_interval: int
+    horizon_s: int
+    obs_due_intervals: int
+
+    def kwargs(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def iteration_seed(seed: int, iteration: int) -> int:
+    """Seed of the episodes of one training iteration (independent of the test seeds)."""
+    return int(np.random.SeedSequence([seed, 7919, iteration]).generate_state(1)[0])
+
+
+def _save(path: Path, obj: dict) -> None:
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: Path) -> dict:
+    return torch.load(path, map_location="cpu", weights_only=True)
+
+
+def _validation(scenario, spec: EnvSpec, episodes: int, seed: int):
+    from sim.arrivals import episode_seed_sequence, sample_episode
+
+    return [sample_episode(scenario.lam, spec.horizon_s, episode_seed_sequence(seed, e)) for e in range(episodes)]
+
+
+def _run_policy(scenario, policy, arrivals, spec: EnvSpec) -> dict:
+    from sim.runner import run_episodes
+
+    res = run_episodes(scenario, policy, arrivals, spec.horizon_s, spec.rebalance_interval,
+                       due_intervals=spec.obs_due_intervals)
+    wait = float(np.mean([r.total_wait_min for r in res]))
+    evmt = float(np.mean([r.evmt_miles for r in res]))
+    return {
+        "avg_wait_min": float(np.mean([r.avg_wait_min for r in res])),
+        "total_wait_min": wait,
+        "evmt_miles": evmt,
+        # The negated episode reward: passenger-seconds / Delta + alpha * EVMT.
+        "cost": wait * 60.0 / spec.rebalance_interval + spec.alpha * evmt,
+    }
+
+
+def run_settings(scenario, spec: EnvSpec, config: PPOConfig, seed: int) -> tuple[dict, str]:
+    """Everything that determines a training run, and its digest (checkpoints resume only on a match)."""
+    settings = {"config": dataclasses.asdict(config), "spec": spec.kwargs(), "seed": seed, "fleet": scenario.fleet,
+                "zones": list(scenario.zone_ids)}
+    return settings, hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def can_resume(out_dir: Path, digest: str) -> bool:
+    ckpt = Path(out_dir) / "checkpoint.pt"
+    return ckpt.exists() and load_checkpoint(ckpt).get("digest") == digest
+
+
+def train(
+    scenario, spec: EnvSpec, config: PPOConfig, out_dir: Path, seed: int, *, live=None, log=print,
+    stop_after: int | None = None,
+) -> dict:
+    """Train one policy; resume from ``out_dir/checkpoint.pt`` when its settings match.
+
+    Writes ``policy.pt`` (the kept policy), ``checkpoint.pt`` (resumable state)
+    and, when the run is complete, ``summary.json`` (iterations, decisions, wall
+    times: the one output that differs between identical runs). ``stop_after``
+    ends the call after that many iterations (tests use it to simulate a kill).
+    """
+    from sim.env import RebalanceVectorEnv
+    from sim.policies import PolicyConfig, make_policy
+
+    torch.set_num_threads(1)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    env = RebalanceVectorEnv(config.episodes_per_iteration, scenario=scenario, fleet=scenario.fleet, **spec.kwargs())
+    enc = env.enc
+    n, choices = enc.n, int(enc.single_action_space.nvec[0])
+    T, B = spec.horizon_s // spec.rebalance_interval, config.episodes_per_iteration
+    settings, digest = run_settings(scenario, spec, config, seed)
+
+    torch.manual_seed(seed)
+    agent = Agent(enc.obs_dim, n, choices, config.hidden, config.layers)
+    opt = torch.optim.Adam(agent.parameters(), lr=config.lr, eps=1e-5)
+    gen = torch.Generator().manual_seed(seed)
+    obs_rms = RunningMeanStd((enc.obs_dim,)) if config.norm_obs else None
+    ret_rms = RunningMeanStd(()) if config.norm_reward else None
+    val_arrivals = _validation(scenario, spec, config.validation_episodes, config.validation_seed)
+    baseline = _run_policy(scenario, make_policy("MaxWeight", scenario, PolicyConfig(
+        neighbors=spec.neighbors, interval_s=spec.rebalance_interval, due_intervals=spec.obs_due_intervals)),
+        val_arrivals, spec)
+    state = {"iteration": 0, "elapsed_s": 0.0, "best_cost": None, "best_iteration": None,
+             "first_beat_s": None, "first_beat_iteration": None, "decisions": 0}
+
+    ckpt_path, policy_path = out_dir / "checkpoint.pt", out_dir / "policy.pt"
+    if ckpt_path.exists():
+        ckpt = load_checkpoint(ckpt_path)
+        if ckpt.get("digest") == digest:
+            agent.load_state_dict(ckpt["agent"])
+            opt.load_state_dict(ckpt["optimizer"])
+            gen.set_state(ckpt["generator"])
+            if obs_rms is not None:
+                obs_rms.load(ckpt["obs_rms"])
+            if ret_rms is not None:
+                ret_rms.load(ckpt["ret_rms"])
+            state.update(json.loads(ckpt["state"]))
+            log(f"resuming from {ckpt_path} at iteration {state['iteration']}")
+            if live is not None:
+                live.step = state["iteration"]  # iterations after the checkpoint are redone, and re-logged
+        else:
+            log(f"{ckpt_path} has other settings: starting afresh")
+
+    def snapshot() -> dict:
+        return {"digest": digest, "agent": agent.state_dict(), "optimizer": opt.state_dict(),
+                "generator": gen.get_state(), "obs_rms": obs_rms.state() if obs_rms else {},
+                "ret_rms": ret_rms.state() if ret_rms else {}, "state": json.dumps(state)}
+
+    def policy_blob(iteration: int, val: dict) -> dict:
+        return {"format": 1, "digest": digest, "settings": json.dumps(settings), "agent": agent.state_dict(),
+                "obs_rms": obs_rms.state() if obs_rms else {}, "iteration": iteration,
+                "validation": json.dumps(val)}
+
+    def evaluate_now() -> dict:
+        policy = PPOPolicy(agent, obs_rms, enc)
+        val = _run_policy(scenario, policy, val_arrivals, spec)
+        agent.train()
+        return val
+
+    obs_buf = np.zeros((T, B, enc.obs_dim), np.float32)
+    act_buf = np.zeros((T, B, n), np.int64)
+    logp_buf = np.zeros((T, B), np.float32)
+    val_buf = np.zeros((T, B), np.float32)
+    rew_buf = np.zeros((T, B), np.float32)
+    ran = 0
+    while state["iteration"] < config.iterations and (stop_after is None or ran < stop_after):
+        it = state["iteration"]
+        t0 = time.perf_counter()
+        if config.anneal_lr:
+            for g in opt.param_groups:
+                g["lr"] = config.lr * (1.0 - it / config.iterations)
+        obs, _ = env.reset(seed=iteration_seed(seed, it))
+        ret = np.zeros(B)
+        ep_info = None
+        for t in range(T):
+            if obs_rms is not None:
+                obs_rms.update(obs)
+            o = normalize_obs(obs, obs_rms)
+            with torch.no_grad():
+                a, logp, _, value = agent.act(torch.from_numpy(o), generator=gen)
+            obs, reward, term, trunc, info = env.step(a.numpy())
+            if ret_rms is not None:
+                ret = ret * config.gamma + reward
+                ret_rms.update(ret)
+                reward = np.clip(reward / math.sqrt(ret_rms.var + 1e-8), -10.0, 10.0)
+            obs_buf[t], act_buf[t], logp_buf[t], val_buf[t], rew_buf[t] = o, a.numpy(), logp.numpy(), value.numpy(), reward
+            if trunc.any():
+                final = normalize_obs(info["final_obs"], obs_rms)
+                ep_info = info["episode"]
+        assert ep_info is not None, "episodes must end within the iteration"
+        with torch.no_grad():
+            last_v = agent.value(torch.from_numpy(final)).numpy()
+        next_values = np.concatenate([val_buf[1:], last_v[None]], axis=0)
+        ended = np.zeros((T, B), np.float32)
+        ended[-1] = 1.0  # every episode is truncated at the horizon
+        adv, returns = gae(rew_buf, val_buf, next_values, np.zeros((T, B)), ended, config.gamma, config.gae_lambda)
+
+        b_obs = torch.from_numpy(obs_buf.reshape(T * B, -1))
+        b_act = torch.from_numpy(act_buf.reshape(T * B, n))
+        b_logp = torch.from_numpy(logp_buf.reshape(-1))
+        b_adv = torch.from_numpy(adv.reshape(-1).astype(np.float32))
+        b_ret = torch.from_numpy(returns.reshape(-1).astype(np.float32))
+        b_val = torch.from_numpy(val_buf.reshape(-1))
+        stats = {"policy_loss": [], "value_loss": [], "entropy": [], "approx_kl": [], "clipfrac": []}
+        for _ in range(config.epochs):
+            perm = torch.randperm(T * B, generator=gen)
+            for lo in range(0, T * B, config.minibatch):
+                mb = perm[lo : lo + config.minibatch]
+                _, new_logp, entropy, new_v = agent.act(b_obs[mb], b_act[mb])
+                log_ratio = new_logp - b_logp[mb]
+                ratio = log_ratio.exp()
+                mb_adv = b_adv[mb]
+                mb_adv = (mb_adv - mb_adv.mean()) / (mb_adv.std() + 1e-8)
+                pg_loss = torch.max(-mb_adv * ratio, -mb_adv * ratio.clamp(1 - config.clip_coef, 1 + config.clip_coef)).mean()
+                if config.clip_value:
+                    v_clipped = b_val[mb] + (new_v - b_val[mb]).clamp(-config.clip_coef, config.clip_coef)
+                    v_loss = 0.5 * torch.max((new_v - b_ret[mb]) ** 2, (v_clipped - b_ret[mb]) ** 2).mean()
+                else:
+                    v_loss = 0.5 * ((new_v - b_ret[mb]) ** 2).mean()
+                ent = entropy.mean()
+                loss = pg_loss - config.ent_coef * ent + config.vf_coef * v_loss
+                opt.zero_grad()
+                loss.backward()
+                nn.utils.clip_grad_norm_(agent.parameters(), config.max_grad_norm)
+                opt.step()
+                with torch.no_grad():
+                    stats["approx_kl"].append(float(((ratio - 1) - log_ratio).mean()))
+                    stats["clipfrac"].append(float(((ratio - 1.0).abs() > config.clip_coef).float().mean()))
+                stats["policy_loss"].append(pg_loss.item())
+                stats["value_loss"].append(v_loss.item())
+                stats["entropy"].append(ent.item())
+
+        wall = time.perf_counter() - t0
+        state["iteration"] = it + 1
+        state["elapsed_s"] += wall
+        state["decisions"] += T * B
+        row = {k: float(np.mean(v)) for k, v in stats.items()}
+        row.update({
+            "episode_reward": float(np.mean(ep_info["r"])),
+            "avg_wait_min": float(np.mean(ep_info["avg_wait_min"])),
+            "evmt_miles": float(np.mean(ep_info["evmt_miles"])),
+            "rebalance_trips": float(np.mean(ep_info["rebalance_trips"])),
+            "decisions_per_s": T * B / wall,
+            "elapsed_s": state["elapsed_s"],
+        })
+        if state["iteration"] % config.checkpoint_every == 0 or state["iteration"] == config.iterations:
+            val = evaluate_now()
+            beats = val["total_wait_min"] < baseline["total_wait_min"] and val["evmt_miles"] < baseline["evmt_miles"]
+            row.update({"val_avg_wait_min": val["avg_wait_min"], "val_evmt_miles": val["evmt_miles"],
+                        "val_cost": val["cost"], "val_beats_maxweight": float(beats)})
+            if beats and state["first_beat_s"] is None:
+                state["first_beat_s"], state["first_beat_iteration"] = state["elapsed_s"], state["iteration"]
+            if state["best_cost"] is None or val["cost"] < state["best_cost"]:
+                state["best_cost"], state["best_iteration"] = val["cost"], state["iteration"]
+                _save(policy_path, policy_blob(state["iteration"], val))
+            _save(ckpt_path, snapshot())
+        if live is not None:
+            for k, v in row.items():
+                live.log_metric(k, v)
+            live.next_step()
+        log(f"[{scenario.fleet}] it {state['iteration']:>4}/{config.iterations} "
+            f"reward {row['episode_reward']:11.1f} wait {row['avg_wait_min']:7.3f} min "
+            f"EVMT {row['evmt_miles']:8.1f} mi  {row['decisions_per_s']:6.0f} dec/s"
+            + (f"  val wait {row['val_avg_wait_min']:.3f} EVMT {row['val_evmt_miles']:.0f}"
+               f" (MaxWeight {baseline['avg_wait_min']:.3f}, {baseline['evmt_miles']:.0f})" if "val_cost" in row else ""))
+        ran += 1
+    summary = {"state": state, "baseline": baseline, "digest": digest, "finished": state["iteration"] >= config.iterations}
+    if summary["finished"]:
+        (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def load_policy(ppo_dir: Path, scenario, params) -> PPOPolicy:
+    """The kept policy for ``scenario.fleet`` from ``ppo_dir/fleet_<m>/policy.pt`` (evaluate's PPO hook)."""
+    from sim.env import Encoding
+
+    path = Path(ppo_dir) / f"fleet_{scenario.fleet}" / "policy.pt"
+    if not path.exists():
+        raise PipelineError(f"{path}: no trained PPO policy for fleet {scenario.fleet} (run the train stage)")
+    blob = load_checkpoint(path)
+    settings = json.loads(blob["settings"])
+    if list(settings["zones"]) != list(scenario.zone_ids):
+        raise PipelineError(f"{path}: trained on zones {settings['zones']}, not this scenario's zones")
+    spec, cfg = settings["spec"], settings["config"]
+    enc = Encoding(scenario, spec["alpha"], spec["neighbors"], spec["dispatch_ratio"], spec["obs_due_intervals"])
+    agent = Agent(enc.obs_dim, enc.n, int(enc.single_action_space.nvec[0]), cfg["hidden"], cfg["layers"])
+    agent.load_state_dict(blob["agent"])
+    rms = None
+    if blob["obs_rms"]:
+        rms = RunningMeanStd((enc.obs_dim,))
+        rms.load(blob["obs_rms"])
+    return PPOPolicy(agent, rms, enc)
+
+
+# ------------------------------------------------------------------------ stage
+def config_from_params(params) -> PPOConfig:
+    p = params.ppo
+    overrides = {k: getattr(p, k) for k in ("iterations", "episodes_per_iteration", "epochs", "minibatch", "lr",
+                                            "checkpoint_every", "validation_episodes")}
+    return PPOConfig.from_profile(p.profile, **overrides)
+
+
+def spec_from_params(params, alpha: float | None = None) -> EnvSpec:
+    s = params.sim
+    return EnvSpec(alpha=params.alpha if alpha is None else alpha, neighbors=s.neighbors,
+                   dispatch_ratio=s.dispatch_ratio, rebalance_interval=s.rebalance_interval,
+                   horizon_s=s.horizon_s, obs_due_intervals=s.obs_due_intervals)
+
+
+def _train_one(job: dict) -> dict:
+    """Train one (fleet, alpha) job in this process; logs with DVCLive when asked."""
+    from pipeline import params as params_mod
+    from sim.scenario import load_model_dir
+
+    params = params_mod.load(job["params_file"])
+    config = config_from_params(params)
+    if job.get("iterations"):
+        config = dataclasses.replace(config, iterations=int(job["iterations"]))
+    scenario = load_model_dir(job["model_dir"], fleet=job["fleet"])
+    spec = spec_from_params(params, job["alpha"])
+    out = Path(job["out"])
+    live = None
+    if job.get("live_dir"):
+        from dvclive import Live
+
+        _, digest = run_settings(scenario, spec, config, params.seed)
+        live = Live(job["live_dir"], resume=can_resume(out, digest), dvcyaml=None, save_dvc_exp=False, report=None)
+    t0 = time.perf_counter()
+    tag = f"fleet {job['fleet']}, alpha {job['alpha']:g}"
+    summary = train(scenario, spec, config, out, params.seed, live=live,
+                    log=lambda m: print(f"{tag}: {m}", file=sys.stderr, flush=True))
+    if live is not None:
+        live.end()
+    summary["wall_s"] = time.perf_counter() - t0
+    summary["job"] = {k: job[k] for k in ("fleet", "alpha")}
+    return summary
+
+
+def run_jobs(jobs: list[dict], workers: int) -> list[dict]:
+    if workers <= 1 or len(jobs) == 1:
+        return [_train_one(j) for j in jobs]
+    import multiprocessing as mp
+
+    with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
+        return pool.map(_train_one, jobs)
+
+
+def main(argv: list[str] | None = None) -> None:
+    from pipeline import params as params_mod
+    from pipeline.paths import MODEL_DIR
+
+    ap = argparse.ArgumentParser(description="Train PPO rebalancing policies (the DVC stage `train`).")
+    ap.add_argument("--params", default="params.yaml")
+    ap.add_argument("--model-dir", type=Path, default=MODEL_DIR)
+    ap.add_argument("--out", type=Path, default=Path("models/ppo"))
+    ap.add_argument("--live-dir", type=Path, default=Path("dvclive/train"))
+    ap.add_argument("--fleets", type=int, nargs="*", default=None, help="default: eval.fleets")
+    ap.add_argument("--alpha", type=float, default=None, help="default: the top-level alpha")
+    args = ap.parse_args(argv)
+    params = params_mod.load(args.params)
+    fleets = args.fleets or params.eval.fleets
+    alpha = params.alpha if args.alpha is None else args.alpha
+    jobs = [{"params_file": args.params, "model_dir": str(args.model_dir), "fleet": m, "alpha": alpha,
+             "out": str(args.out / f"fleet_{m}"), "live_dir": str(args.live_dir / f"fleet_{m}")} for m in fleets]
+    summaries = run_jobs(jobs, params.ppo.workers)
+    for s in summaries:
+        st = s["state"]
+        print(f"fleet {s['job']['fleet']}: {st['iteration']} iterations, {st['decisions']:,} decisions in "
+              f"{st['elapsed_s']:.0f} s ({st['decisions'] / max(st['elapsed_s'], 1e-9):.0f} decisions/s); "
+              f"kept iteration {st['best_iteration']}; first beat MaxWeight on validation at "
+              f"{st['first_beat_s'] if st['first_beat_s'] is None else round(st['first_beat_s'])} s", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    run_main(main)

@@ -1,0 +1,72 @@
+"""Stage ``sweep``: the paper's alpha trade-off (Table 1's PPO rows and Figure 4).
+
+Trains one PPO policy per alpha in ``ppo.sweep.alphas`` at fleet ``ppo.sweep.fleet``
+(``ppo.workers`` in parallel, the ``ppo`` profile with ``ppo.sweep.iterations``),
+into ``models/sweep/alpha_<a>/fleet_<m>/``, then evaluates each beside MaxWeight
+on the test episodes of the ``eval`` section (the same passengers as the
+``evaluate`` stage). Writes ``results/sweep/metrics.json``:
+``{"fleet": m, "alphas": {"<a>": <metrics as in evaluate>}, "baseline": <MaxWeight>, "settings": ...}``.
+
+It reads ``ppo.sweep`` rather than the top-level ``alpha``, so
+``dvc exp run -S alpha=100`` does not rerun it.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+from pipeline import params as params_mod
+from pipeline.errors import run_main
+from pipeline.io import atomic_outputs, write_json
+from pipeline.paths import MODEL_DIR
+
+OUT = Path("results/sweep/metrics.json")
+MODELS = Path("models/sweep")
+
+
+def alpha_dir(alpha: float) -> Path:
+    return MODELS / f"alpha_{alpha:g}"
+
+
+def main() -> None:
+    from sim.evaluate import BASELINE, evaluate, metrics, policy_factories
+    from sim.policies import PolicyConfig
+    from sim.ppo import load_policy, run_jobs
+    from sim.scenario import load_model_dir
+
+    params = params_mod.load()
+    sw = params.ppo.sweep
+    t0 = time.perf_counter()
+    jobs = [{"params_file": "params.yaml", "model_dir": str(MODEL_DIR), "fleet": sw.fleet, "alpha": a,
+             "out": str(alpha_dir(a) / f"fleet_{sw.fleet}"), "iterations": sw.iterations} for a in sw.alphas]
+    run_jobs(jobs, params.ppo.workers)
+    train_s = time.perf_counter() - t0
+
+    scenario = load_model_dir(MODEL_DIR)
+    config = PolicyConfig.from_params(params.sim)
+    factories = policy_factories([BASELINE], config)
+    for a in sw.alphas:
+        factories[f"PPO({a:g})"] = lambda sc, _a=a: load_policy(alpha_dir(_a), sc, params)
+    ev = params.eval
+    runs = evaluate(scenario, [sw.fleet], factories, ev.episodes, ev.seed, params.sim.horizon_s,
+                    params.sim.rebalance_interval, due_intervals=params.sim.obs_due_intervals,
+                    log=lambda m: print(m, file=sys.stderr))
+    settings = {"episodes": ev.episodes, "seed": ev.seed, "profile": params.ppo.profile,
+                "iterations": sw.iterations, "alphas": sw.alphas}
+    fleet_metrics = metrics(runs, settings)["fleets"][str(sw.fleet)]
+    out = {
+        "fleet": sw.fleet,
+        "alphas": {f"{a:g}": fleet_metrics[f"PPO({a:g})"] for a in sw.alphas},
+        "baseline": fleet_metrics[BASELINE],
+        "settings": settings,
+    }
+    with atomic_outputs(OUT) as (tmp,):
+        write_json(tmp, out)
+    print(f"sweep: {len(sw.alphas)} policies trained in {train_s:.0f} s, "
+          f"{time.perf_counter() - t0:.0f} s in all", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    run_main(main)

@@ -1,0 +1,167 @@
+"""PPO: advantage estimates by hand, a small-budget training run, resume after a kill."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from sim.ppo import (
+    Agent, EnvSpec, PPOConfig, RunningMeanStd, gae, load_checkpoint, load_policy, train,
+)
+from sim.scenario import write_model_dir
+from sim.testing import random_scenario
+from tests.helpers import REPO
+
+SPEC = EnvSpec(alpha=10.0, neighbors=2, dispatch_ratio=0.5, rebalance_interval=100, horizon_s=1000,
+               obs_due_intervals=2)
+SMOKE = PPOConfig.from_profile("smoke", iterations=3)
+
+
+def test_gae_known_answer_with_truncation_bootstrap():
+    gamma, lam = 0.9, 0.5
+    r = np.array([[1.0], [2.0], [3.0]])
+    v = np.array([[0.5], [1.0], [1.5]])
+    v_final = 4.0  # V(final observation) at the truncated last step
+    next_v = np.array([[1.0], [1.5], [v_final]])
+    ended = np.array([[0.0], [0.0], [1.0]])
+    adv, ret = gae(r, v, next_v, np.zeros_like(r), ended, gamma, lam)
+    d2 = 3.0 + 0.9 * 4.0 - 1.5          # 5.1: bootstrapped, not zero, at truncation
+    d1 = 2.0 + 0.9 * 1.5 - 1.0          # 2.35
+    d0 = 1.0 + 0.9 * 1.0 - 0.5          # 1.4
+    a2, a1 = d2, d1 + 0.45 * d2
+    a0 = d0 + 0.45 * a1
+    assert np.allclose(adv[:, 0], [a0, a1, a2])
+    assert np.allclose(ret, adv + v)
+    # Termination instead: no bootstrap at the last step.
+    adv_t, _ = gae(r, v, next_v, ended, ended, gamma, lam)
+    assert adv_t[2, 0] == pytest.approx(3.0 - 1.5)
+
+
+def test_gae_does_not_cross_episode_boundaries():
+    r = np.array([[1.0, 1.0], [1.0, 1.0]])
+    v = np.zeros((2, 2))
+    next_v = np.array([[2.0, 2.0], [3.0, 3.0]])
+    ended = np.array([[1.0, 0.0], [1.0, 1.0]])  # env 0's first step ends an episode (truncated)
+    adv, _ = gae(r, v, next_v, np.zeros_like(r), ended, 1.0, 1.0)
+    assert adv[0, 0] == pytest.approx(1.0 + 2.0)            # its own bootstrap only
+    assert adv[0, 1] == pytest.approx((1.0 + 2.0) + (1.0 + 3.0))
+
+
+def test_running_mean_std_matches_numpy():
+    rng = np.random.default_rng(0)
+    x = rng.normal(3.0, 2.0, size=(1000, 4))
+    rms = RunningMeanStd((4,))
+    for chunk in np.split(x, 10):
+        rms.update(chunk)
+    assert np.allclose(rms.mean, x.mean(0), atol=1e-3) and np.allclose(rms.var, x.var(0), rtol=1e-3)
+
+
+def test_agent_sampling_matches_its_distribution():
+    torch.manual_seed(0)
+    agent = Agent(6, n_nodes=2, n_choices=3, hidden=8)
+    with torch.no_grad():
+        agent.actor[-1].bias.copy_(torch.tensor([2.0, 0.0, -1.0, 0.0, 0.0, 0.0]))
+    obs = torch.zeros(20_000, 6)
+    gen = torch.Generator().manual_seed(1)
+    a, logp, ent, _ = agent.act(obs, generator=gen)
+    p = torch.softmax(agent.logits(obs[:1])[0, 0], -1).detach().numpy()
+    freq = np.bincount(a[:, 0].numpy(), minlength=3) / len(a)
+    assert np.allclose(freq, p, atol=0.01)
+    _, logp2, _, _ = agent.act(obs[:5], a[:5])
+    assert torch.allclose(logp[:5], logp2)
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return random_scenario(3, n=4, fleet=40, max_tt=300, rate=0.05)
+
+
+def weights(path):
+    return load_checkpoint(path)["agent"]
+
+
+def test_smoke_training_writes_loadable_policy(tmp_path, scenario):
+    summary = train(scenario, SPEC, SMOKE, tmp_path, seed=0, log=lambda m: None)
+    assert summary["finished"] and summary["state"]["iteration"] == 3
+    assert summary["state"]["decisions"] == 3 * SMOKE.episodes_per_iteration * 10
+    for name in ("policy.pt", "checkpoint.pt"):
+        blob = torch.load(tmp_path / name, weights_only=True)  # plain tensors and values only
+        assert "agent" in blob
+    info = json.loads((tmp_path / "summary.json").read_text())
+    assert info["baseline"]["evmt_miles"] >= 0
+    fleet_dir = tmp_path / "ppo" / f"fleet_{scenario.fleet}"
+    fleet_dir.mkdir(parents=True)
+    (fleet_dir / "policy.pt").write_bytes((tmp_path / "policy.pt").read_bytes())
+    policy = load_policy(tmp_path / "ppo", scenario, None)
+    from sim.runner import run_episodes
+    from sim.arrivals import episode_seed_sequence, sample_episode
+
+    arr = [sample_episode(scenario.lam, SPEC.horizon_s, episode_seed_sequence(0, e)) for e in range(2)]
+    res = run_episodes(scenario, policy, arr, SPEC.horizon_s, SPEC.rebalance_interval, due_intervals=2)
+    assert [r.arrivals for r in res] == [len(a.time) for a in arr]
+
+
+def test_training_is_deterministic_and_resumes_exactly(tmp_path, scenario):
+    a, b = tmp_path / "a", tmp_path / "b"
+    train(scenario, SPEC, SMOKE, a, seed=0, log=lambda m: None)
+    logs = []
+    part = train(scenario, SPEC, SMOKE, b, seed=0, log=logs.append, stop_after=1)  # "killed" after iteration 1
+    assert not part["finished"] and not (b / "summary.json").exists()
+    train(scenario, SPEC, SMOKE, b, seed=0, log=logs.append)
+    assert any("resuming" in m for m in logs)
+    wa, wb = weights(a / "checkpoint.pt"), weights(b / "checkpoint.pt")
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+    # Other settings never resume from a stale checkpoint.
+    logs.clear()
+    train(scenario, SPEC, dataclasses.replace(SMOKE, lr=5e-4), b, seed=0, log=logs.append, stop_after=1)
+    assert any("other settings" in m for m in logs)
+
+
+@pytest.mark.slow
+def test_train_stage_resumes_after_sigkill(tmp_path, scenario):
+    """Kill ``python -m sim.ppo`` with SIGKILL after its first checkpoint; the rerun resumes and ends as if uninterrupted."""
+    model = write_model_dir(scenario, tmp_path / "model")
+    params = yaml.safe_load((REPO / "params.yaml").read_text())
+    params["eval"]["fleets"] = [scenario.fleet]
+    params["sim"].update(horizon_s=SPEC.horizon_s, neighbors=SPEC.neighbors, obs_due_intervals=SPEC.obs_due_intervals)
+    params["ppo"].update(profile="smoke", iterations=40, workers=1)
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
+
+    def cmd(out):
+        return [sys.executable, "-m", "sim.ppo", "--params", str(tmp_path / "params.yaml"), "--model-dir", str(model),
+                "--out", str(out), "--live-dir", str(tmp_path / f"live_{out.name}")]
+
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    ckpt = tmp_path / "killed" / f"fleet_{scenario.fleet}" / "checkpoint.pt"
+    proc = subprocess.Popen(cmd(tmp_path / "killed"), cwd=REPO, env=env, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while not ckpt.exists() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    assert ckpt.exists(), "no checkpoint before the deadline"
+    time.sleep(0.3)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    done_before = json.loads(load_checkpoint(ckpt)["state"])["iteration"]
+    assert done_before < 40, "training finished before it could be killed"
+    rerun = subprocess.run(cmd(tmp_path / "killed"), cwd=REPO, env=env, capture_output=True, text=True)
+    assert rerun.returncode == 0, rerun.stderr[-2000:]
+    assert "resuming from" in rerun.stderr
+    clean = subprocess.run(cmd(tmp_path / "clean"), cwd=REPO, env=env, capture_output=True, text=True)
+    assert clean.returncode == 0, clean.stderr[-2000:]
+    wk = weights(tmp_path / "killed" / f"fleet_{scenario.fleet}" / "checkpoint.pt")
+    wc = weights(tmp_path / "clean" / f"fleet_{scenario.fleet}" / "checkpoint.pt")
+    assert all(torch.equal(wk[k], wc[k]) for k in wk)
+    # DVCLive logged every iteration across the kill (one redone after the checkpoint may appear twice).
+    tsv = tmp_path / "live_killed" / f"fleet_{scenario.fleet}" / "plots" / "metrics" / "policy_loss.tsv"
+    steps = {int(line.split("\t")[0]) for line in tsv.read_text().strip().splitlines()[1:]}
+    assert steps == set(range(40))
