@@ -196,8 +196,10 @@ stages:
           cache: false
       - results/evaluate/tables:
           cache: false
-    metrics:
       - results/evaluate/metrics.json:
+          cache: false
+    metrics:
+      - results/evaluate/summary.json:
           cache: false
 
   sweep:
@@ -234,7 +236,6 @@ stages:
     outs:
       - models/sweep:
           persist: true
-    metrics:
       - results/sweep/metrics.json:
           cache: false
 

@@ -69,7 +69,7 @@ eval:
   policies: [PPO, MaxWeight, BackPressure, Proportional, CostSensitive, None]
 
 ppo:
-  profile: default                 # default (~5 min per policy) | paper (the paper's Table 3) | smoke (tests)
+  profile: default                 # default (~8 min per policy) | paper (the paper's Table 3) | smoke (tests)
   iterations: null                 # null keeps the profile's value; e.g. -S ppo.iterations=500
   episodes_per_iteration: null     # each iteration runs this many whole 10-hour episodes (360 decisions each)
   epochs: null

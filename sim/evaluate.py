@@ -19,6 +19,8 @@ every policy and fleet (common random numbers). Outputs, in ``--out``:
   rel_evmt are per-episode ratios to MaxWeight on the same passengers, then
   averaged (null without MaxWeight, or when MaxWeight has no EVMT).
   ci95 is the t-interval of the mean across episodes (null for one episode).
+* ``summary.json``: average wait and EVMT per fleet and policy (the DVC metric
+  that ``dvc exp show`` lists).
 * ``tables/fleet_<m>.csv`` and ``tables/fleet_<m>.md``: our numbers beside the
   paper's Tables 1/2 (``pipeline/paperdata/results_fleet_<m>.csv``; PPO at the
   top-level alpha). A directory, so that the stage's outputs do not depend on
@@ -308,11 +310,21 @@ def sample_paths(runs: list[Run], scenario: Scenario, interval_s: int) -> dict[s
     return arrays
 
 
+SUMMARY_KEYS = ("avg_wait_min", "evmt_miles")
+
+
+def summary(met: dict) -> dict:
+    """The headline numbers per fleet and policy: what ``dvc exp show`` lists for each experiment."""
+    return {f: {name: {k: m[k] for k in SUMMARY_KEYS} for name, m in fm.items()} for f, fm in met["fleets"].items()}
+
+
 def write_outputs(out: Path, runs: list[Run], scenario: Scenario, settings: dict, alpha: float, interval_s: int) -> dict:
     met = metrics(runs, settings)
-    with atomic_outputs(out / "metrics.json", out / "episodes.csv", out / "sample_paths.npz", out / "tables") as tmp:
-        metrics_json, episodes, paths, tables = tmp
+    names = ("metrics.json", "summary.json", "episodes.csv", "sample_paths.npz", "tables")
+    with atomic_outputs(*(out / n for n in names)) as tmp:
+        metrics_json, summary_json, episodes, paths, tables = tmp
         metrics_json.write_text(dumps_json(met))
+        summary_json.write_text(dumps_json(summary(met)))
         episodes.write_text(episodes_csv(runs))
         write_npz(paths, sample_paths(runs, scenario, interval_s))
         tables.mkdir()

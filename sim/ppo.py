@@ -31,7 +31,8 @@ details that make it work:
 Profiles (``ppo.profile``): ``paper`` is the paper's settings (2,000 iterations
 of about 4,000 decisions, rounded to 11 whole episodes = 3,960; 30 epochs;
 minibatch 128; Adam 3e-4; gamma 0.99; 2 x 256 tanh); ``default`` is sized for a
-whole ``dvc repro`` within 30 minutes on 2 cores; ``smoke`` is for tests.
+whole ``dvc repro`` within 30 minutes on 2 cores (about 8 minutes per policy,
+two trained at a time); ``smoke`` is for tests.
 
 Stage ``train`` (``python -m sim.ppo``): one policy per fleet in ``eval.fleets``
 at the top-level ``alpha``, into ``models/ppo/fleet_<m>/`` (``policy.pt``, the
@@ -64,8 +65,9 @@ PROFILES: dict[str, dict] = {
     # The paper's Table 3: 2,000 iterations of ~4,000 decisions (11 whole episodes), 30 epochs, minibatch 128.
     "paper": dict(iterations=2000, episodes_per_iteration=11, epochs=30, minibatch=128, lr=3e-4,
                   checkpoint_every=20),
-    # ~5 minutes per policy on one core: fewer, larger-step epochs learn faster per second of CPU.
-    "default": dict(iterations=250, episodes_per_iteration=8, epochs=4, minibatch=256, lr=1e-3,
+    # ~8 minutes per policy on one core (1.15M decisions): fewer epochs with a larger step learn
+    # more per second of CPU than the paper's 30 epochs at 3e-4.
+    "default": dict(iterations=400, episodes_per_iteration=8, epochs=4, minibatch=256, lr=1e-3,
                     checkpoint_every=10),
     # For tests: seconds, not minutes.
     "smoke": dict(iterations=2, episodes_per_iteration=2, epochs=1, minibatch=128, lr=1e-3, hidden=32,
@@ -77,7 +79,7 @@ PROFILES: dict[str, dict] = {
 class PPOConfig:
     """Hyper-parameters of one training run (see the module docstring)."""
 
-    iterations: int = 250
+    iterations: int = 400
     episodes_per_iteration: int = 8
     epochs: int = 4
     minibatch: int = 256

@@ -31,7 +31,8 @@ def setup(tmp_path_factory):
     model = write_model_dir(random_scenario(31, n=5, rate=0.4, max_tt=300), root / "model")
     raw = yaml.safe_load((REPO / "params.yaml").read_text())
     raw["sim"].update(horizon_s=3000, neighbors=3)
-    raw["eval"].update(episodes=3, fleets=[90, 60])
+    raw["eval"].update(episodes=3, fleets=[90, 60],
+                       policies=["MaxWeight", "BackPressure", "Proportional", "CostSensitive", "None"])
     params = root / "params.yaml"
     params.write_text(yaml.safe_dump(raw))
     return root, model, params
@@ -106,7 +107,7 @@ def test_same_inputs_same_bytes(result, setup):
     again = setup[0] / "again"
     _run(setup, again)
     files = sorted(p.relative_to(out) for p in out.rglob("*") if p.is_file())
-    assert len(files) == 3 + 4
+    assert len(files) == 4 + 4  # metrics, summary, episodes, sample paths; two tables per fleet
     for f in files:
         assert (out / f).read_bytes() == (again / f).read_bytes(), f
 
@@ -138,7 +139,7 @@ def test_bad_input_is_a_clear_error_and_writes_nothing(setup):
     with pytest.raises(PipelineError, match="eval.policies"):
         _run(setup, root / "bad1", "--policies", "Foo")
     with pytest.raises(PipelineError, match="sim.neighbors"):
-        _run(setup, root / "bad2", "--params", str(REPO / "params.yaml"))  # k = 15 > n - 1 = 4
+        _run(setup, root / "bad2", "--params", str(REPO / "params.yaml"), "--policies", "MaxWeight")  # k = 15 > n - 1
     with pytest.raises(PipelineError, match="not found"):
         evaluate.main(["--params", str(setup[2]), "--model-dir", str(root / "nowhere"), "--out", str(root / "bad3")])
     assert not any((root / d).exists() for d in ("bad1", "bad2", "bad3"))

@@ -1,9 +1,11 @@
-"""End to end: the data half of the DVC pipeline on the sample city, from a fresh copy.
+"""End to end: the whole DVC pipeline on the sample city, from a fresh copy, on small settings.
 
-One workspace (a 400,000-row month: the full calibrated 8-9 AM window, fewer rows
-outside it) is built once for the module; the tests then check the paper's facts,
-that a second ``dvc repro`` does nothing, that forced reruns give byte-identical
-outputs, bad-input behaviour of the stage commands, and the fits report in Chromium.
+One workspace is built for the module: a 400,000-row month (the full calibrated 8-9 AM
+window, fewer rows outside it), PPO on its smoke profile, two test episodes, a two-alpha
+sweep. The tests check the paper's facts, that a second ``dvc repro`` does nothing, that
+forced reruns give byte-identical outputs, bad-input behaviour of the stage commands,
+both reports in Chromium, and that ``dvc exp run -S alpha=...`` reruns only what
+depends on alpha.
 """
 
 from __future__ import annotations
@@ -22,6 +24,13 @@ from tests.workspace import dvc, make_workspace, run
 pytestmark = pytest.mark.slow
 
 ROWS = 400_000
+SMALL = {
+    "data.sample_rows": ROWS,
+    "ppo.profile": "smoke",
+    "ppo.sweep.alphas": [1.0, 100.0],
+    "ppo.sweep.iterations": 2,
+    "eval.episodes": 2,
+}
 PAPER_FUNNEL = pl.read_csv(PAPER_DIR / "cleaning_funnel_dec2019.csv")["rows_remaining"].to_list()
 PAPER_TOP20 = pl.read_csv(PAPER_DIR / "zone_demand_8to9am_weekdays_dec1to21_2019.csv")["LocationID"].head(20).to_list()
 DATA_OUTPUTS = [
@@ -37,7 +46,7 @@ DATA_OUTPUTS = [
 
 @pytest.fixture(scope="module")
 def ws(tmp_path_factory):
-    root = make_workspace(tmp_path_factory.mktemp("data_e2e"), {"data.sample_rows": ROWS})
+    root = make_workspace(tmp_path_factory.mktemp("e2e"), SMALL)
     dvc("repro", "report_fits", cwd=root)
     return root
 
@@ -97,3 +106,43 @@ def test_fits_report_renders_offline(ws, tmp_path):
     assert report["images"] and all(i["ok"] and i["w"] > 100 for i in report["images"])
     assert len(report["svgs"]) >= 8 and all(s["w"] > 100 and s["marks"] > 10 for s in report["svgs"])
     assert (tmp_path / "fits.png").stat().st_size > 50_000
+
+
+@pytest.fixture(scope="module")
+def full(ws):
+    dvc("repro", cwd=ws)
+    return ws
+
+
+def test_results_of_every_policy_and_the_sweep(full):
+    met = json.loads((full / "results/evaluate/metrics.json").read_text())
+    for fleet in ("1000", "600"):
+        assert set(met["fleets"][fleet]) == {"PPO", "MaxWeight", "BackPressure", "Proportional", "CostSensitive", "None"}
+        ppo = met["fleets"][fleet]["PPO"]
+        assert ppo["episodes"] == 2 and ppo["arrivals"] > 40_000
+    summary = json.loads((full / "results/evaluate/summary.json").read_text())
+    assert set(summary["1000"]["PPO"]) == {"avg_wait_min", "evmt_miles"}
+    sweep = json.loads((full / "results/sweep/metrics.json").read_text())
+    assert list(sweep["alphas"]) == ["1", "100"] and sweep["fleet"] == 1000
+    for fleet in (1000, 600):
+        assert (full / f"models/ppo/fleet_{fleet}/policy.pt").exists()
+        assert (full / f"dvclive/train/fleet_{fleet}/plots/metrics/policy_loss.tsv").exists()
+    assert "up to date" in dvc("status", cwd=full).stdout
+
+
+@requires_chromium
+def test_results_report_renders_offline(full, tmp_path):
+    report = inspect_report(full / "reports/results.html", tmp_path / "results.png")
+    assert report["requests"] == [] and report["errors"] == []
+    assert len(report["images"]) >= 4 and all(i["ok"] and i["w"] > 100 for i in report["images"])
+    assert len(report["svgs"]) >= 6 and all(s["w"] > 100 and s["marks"] > 10 for s in report["svgs"])
+    html = (full / "reports/results.html").read_text()
+    assert "PPO(10)" in html and "MaxWeight" in html and "α trade-off" in html
+
+
+def test_alpha_experiment_reruns_only_what_depends_on_alpha(full):
+    out = dvc("exp", "run", "-S", "alpha=100", cwd=full).stdout
+    ran = {line.split("'")[1] for line in out.splitlines() if line.startswith("Running stage")}
+    assert ran == {"train", "evaluate", "report_results"}, out
+    shown = dvc("exp", "show", "--csv", cwd=full).stdout
+    assert "1000.PPO.avg_wait_min" in shown and "600.PPO.evmt_miles" in shown

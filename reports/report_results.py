@@ -1,0 +1,322 @@
+"""Stage ``report_results``: ``reports/results.html``, the paper's results beside ours.
+
+One self-contained HTML file (inline SVG and base64 PNG, no network): for each
+fleet the paper's Tables 1 and 2 beside our evaluation (95% intervals across test
+episodes), the alpha trade-off, training curves (the paper's loss and reward
+figure), the sample path of the imbalance p_i - v_i under PPO (the paper's
+sample-path figure), a wait-versus-EVMT scatter of every policy, and the fluid
+bound on the fleet the demand needs.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import sys
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from pipeline import params as params_mod
+from pipeline.errors import PipelineError, run_main
+from pipeline.io import atomic_outputs, read_json
+from pipeline.paths import MODEL_DIR
+from reports.figures import OURS_COLOR, PAPER_COLOR, new_figure, png_data_uri, svg_text
+from reports.html import inline_svg, render
+
+PAPERDATA = Path(__file__).resolve().parents[1] / "pipeline" / "paperdata"
+EVAL_DIR = Path("results/evaluate")
+SWEEP = Path("results/sweep/metrics.json")
+LIVE_DIR = Path("dvclive/train")
+REPORT = Path("reports/results.html")
+ORDER = ["PPO", "MaxWeight", "BackPressure", "Proportional", "CostSensitive", "None"]
+COLORS = {"PPO": "#c0392b", "MaxWeight": "#1f5f99", "BackPressure": "#2e8b57", "Proportional": "#b8860b",
+          "CostSensitive": "#6a4c93", "None": "#7f7f7f"}
+PAPER_MW = {1000: {"total_wait_min": 25971, "evmt_miles": 15272}, 600: {"total_wait_min": 198957, "evmt_miles": 15716}}
+
+
+# ------------------------------------------------------------------------ inputs
+def paper_rows(fleet: int) -> list[dict]:
+    path = PAPERDATA / f"results_fleet_{fleet}.csv"
+    if not path.exists():
+        return []
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    for r in rows:
+        for k, v in r.items():
+            if k != "algorithm":
+                r[k] = float(v) if v not in ("", None) else None
+    return rows
+
+
+def read_npz(path: Path) -> dict[str, np.ndarray]:
+    out = {}
+    with zipfile.ZipFile(path) as zf:
+        for name in zf.namelist():
+            out[name.removesuffix(".npy")] = np.lib.format.read_array(io.BytesIO(zf.read(name)), allow_pickle=False)
+    return out
+
+
+def read_live(fleet_dir: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """DVCLive's per-metric TSVs (step, value) of one training run."""
+    curves = {}
+    plots = fleet_dir / "plots" / "metrics"
+    for tsv in sorted(plots.glob("*.tsv")) if plots.is_dir() else []:
+        steps, values = [], []
+        with open(tsv) as f:
+            reader = csv.DictReader(f, delimiter="\t")
+            for row in reader:
+                steps.append(int(row["step"]))
+                values.append(float(row[tsv.stem]))
+        curves[tsv.stem] = (np.array(steps), np.array(values))
+    return curves
+
+
+# ----------------------------------------------------------------------- figures
+def training_figure(curves: dict, fleet: int) -> str:
+    panels = [("policy_loss", "policy loss"), ("value_loss", "value loss"), ("episode_reward", "reward per episode")]
+    fig, axes = new_figure(figsize=(10, 2.8), ncols=3)
+    for ax, (key, label) in zip(axes, panels):
+        if key in curves:
+            x, y = curves[key]
+            ax.plot(x + 1, y, color=OURS_COLOR, lw=1)
+        ax.set_title(label, fontsize=8)
+        ax.set_xlabel("iteration")
+    fig.suptitle(f"fleet {fleet}", fontsize=9)
+    fig.tight_layout()
+    return svg_text(fig)
+
+
+def validation_figure(curves: dict, baseline: dict | None, fleet: int) -> str | None:
+    if "val_avg_wait_min" not in curves:
+        return None
+    fig, axes = new_figure(figsize=(8, 2.6), ncols=2)
+    for ax, key, base_key, label in ((axes[0], "val_avg_wait_min", "avg_wait_min", "average wait (min)"),
+                                     (axes[1], "val_evmt_miles", "evmt_miles", "EVMT per episode (mi)")):
+        x, y = curves[key]
+        ax.plot(x + 1, y, marker="o", ms=2.5, lw=1, color=COLORS["PPO"], label="PPO (greedy)")
+        if baseline and base_key in baseline:
+            ax.axhline(baseline[base_key], color=COLORS["MaxWeight"], lw=1, ls="--", label="MaxWeight")
+        ax.set_xlabel("iteration")
+        ax.set_title(f"validation: {label}", fontsize=8)
+    axes[0].set_yscale("log")
+    axes[0].legend(frameon=False, fontsize=7)
+    fig.suptitle(f"fleet {fleet}: validation episodes (seeds apart from the test seeds)", fontsize=8)
+    fig.tight_layout()
+    return svg_text(fig)
+
+
+def sample_path_figure(paths: dict, fleet: int, policy: str) -> str | None:
+    key_p, key_v = f"p/{fleet}/{policy}", f"v/{fleet}/{policy}"
+    if key_p not in paths:
+        return None
+    imbalance = paths[key_p].astype(float) - paths[key_v].astype(float)
+    t_h = paths["decision_t"][: imbalance.shape[0]] / 3600
+    fig, ax = new_figure(figsize=(10, 3.2))
+    cmap = __import__("matplotlib").colormaps["tab20"]
+    for i, zone in enumerate(paths["zone_ids"]):
+        ax.plot(t_h, imbalance[:, i], lw=0.7, color=cmap(i % 20), label=str(zone))
+    ax.axhline(0, color="black", lw=0.5)
+    ax.set_xlabel("time (hours)")
+    ax.set_ylabel("p_i − v_i at decisions")
+    ax.set_title(f"{policy}, fleet {fleet}, test episode 0", fontsize=8)
+    ax.legend(ncol=10, fontsize=5.5, frameon=False, loc="upper center", bbox_to_anchor=(0.5, -0.22))
+    return png_data_uri(fig)
+
+
+def tradeoff_figure(sweep: dict | None, paper: list[dict]) -> str | None:
+    pap = [r for r in paper if r["algorithm"] == "PPO" and r["alpha"] is not None]
+    ours = []
+    if sweep:
+        for a, m in sorted(sweep["alphas"].items(), key=lambda kv: float(kv[0])):
+            if m.get("rel_cost_wait") is not None:
+                ours.append((float(a), m["rel_cost_wait"], m["rel_evmt"], m.get("ci95", {})))
+    if not pap and not ours:
+        return None
+    fig, axes = new_figure(figsize=(9, 3.2), ncols=2)
+    for ax, idx, label, log in ((axes[0], 1, "relative cost of waiting", True), (axes[1], 2, "relative EVMT", False)):
+        if pap:
+            ax.plot([r["alpha"] for r in pap], [r["rel_cost_wait" if idx == 1 else "rel_evmt"] for r in pap],
+                    marker="s", color=PAPER_COLOR, label="paper")
+        if ours:
+            key = "rel_cost_wait" if idx == 1 else "rel_evmt"
+            x = [o[0] for o in ours]
+            y = [o[idx] for o in ours]
+            lo = [y_ - (o[3].get(key) or [y_, y_])[0] for o, y_ in zip(ours, y)]
+            hi = [(o[3].get(key) or [y_, y_])[1] - y_ for o, y_ in zip(ours, y)]
+            ax.errorbar(x, y, yerr=[lo, hi], marker="o", color=COLORS["PPO"], capsize=2, label="ours (95% CI)")
+        ax.axhline(1.0, color=COLORS["MaxWeight"], lw=0.8, ls="--", label="MaxWeight = 1")
+        ax.set_xscale("log")
+        if log:
+            ax.set_yscale("log")
+        ax.set_xlabel("α")
+        ax.set_title(label, fontsize=8)
+    axes[0].legend(frameon=False, fontsize=7)
+    fig.tight_layout()
+    return svg_text(fig)
+
+
+def scatter_figure(fleet_metrics: dict, fleet: int, extra: dict | None = None) -> str:
+    fig, ax = new_figure(figsize=(5.5, 4))
+    points = dict(fleet_metrics)
+    for name, m in (extra or {}).items():
+        points.setdefault(name, m)
+    for name, m in points.items():
+        w, e = m.get("avg_wait_min"), m.get("evmt_miles")
+        if w is None or e is None:
+            continue
+        ci = m.get("ci95") or {}
+        cw, ce = ci.get("avg_wait_min") or [w, w], ci.get("evmt_miles") or [e, e]
+        base = name.split("(")[0]
+        ax.errorbar(e, max(w, 1e-3), xerr=[[e - ce[0]], [ce[1] - e]], yerr=[[w - cw[0]], [cw[1] - w]],
+                    fmt="o", ms=4, capsize=2, color=COLORS.get(base, "#333333"),
+                    alpha=1.0 if "(" not in name else 0.55)
+        ax.annotate(name, (e, max(w, 1e-3)), textcoords="offset points", xytext=(4, 3), fontsize=6)
+    ax.set_yscale("log")
+    ax.set_xlabel("EVMT per 10-hour episode (miles)")
+    ax.set_ylabel("average wait (minutes, log scale)")
+    ax.set_title(f"fleet {fleet}: lower left is better (bars: 95% CI across test episodes)", fontsize=7)
+    return svg_text(fig)
+
+
+# ------------------------------------------------------------------------ tables
+def ci_half(m: dict, key: str) -> float | None:
+    ci = (m.get("ci95") or {}).get(key)
+    return None if not ci else (ci[1] - ci[0]) / 2
+
+
+def table(fleet_metrics: dict, paper: list[dict], alpha: float, sweep: dict | None) -> list[dict]:
+    rows = []
+    pap = {r["algorithm"] if r["algorithm"] != "PPO" else f"PPO({r['alpha']:g})": r for r in paper}
+    ours = {}
+    for name, m in fleet_metrics.items():
+        ours[f"PPO({alpha:g})" if name == "PPO" else name] = m
+    if sweep:
+        for a, m in sweep["alphas"].items():
+            ours.setdefault(f"PPO({float(a):g})", m)
+    names = sorted((n for n in ours if n.startswith("PPO")), key=lambda n: float(n[4:-1]))
+    names += [n for n in ORDER[1:] if n in ours or n in pap]
+    names += [n for n in pap if n not in names]
+    blank_ours = dict.fromkeys(("avg_wait_min", "rebalance_trips", "avg_evmt_per_trip", "rel_cost_wait", "rel_evmt",
+                                "total_wait_min", "evmt_miles", "served", "waiting_at_end"))
+    blank_paper = dict.fromkeys(("avg_wait_min", "rebalance_trips", "avg_evmt", "rel_cost_wait", "rel_evmt"))
+    for name in names:
+        m, p = {**blank_ours, **ours.get(name, {})}, {**blank_paper, **pap.get(name, {})}
+        rows.append({
+            "name": name, "main": name == f"PPO({alpha:g})" and "PPO" in fleet_metrics,
+            "ours": m, "paper": p,
+            "wait_ci": ci_half(m, "avg_wait_min"), "relw_ci": ci_half(m, "rel_cost_wait"),
+            "rele_ci": ci_half(m, "rel_evmt"),
+        })
+    return rows
+
+
+def paired_difference(episodes: list[dict], fleet: int, key: str, a: str = "PPO", b: str = "MaxWeight"):
+    """Mean and 95% t-interval of a - b over the same test episodes (common random numbers)."""
+    from scipy.stats import t as student_t
+
+    x = {r["episode"]: float(r[key]) for r in episodes if int(r["fleet"]) == fleet and r["policy"] == a}
+    y = {r["episode"]: float(r[key]) for r in episodes if int(r["fleet"]) == fleet and r["policy"] == b}
+    d = np.array([x[e] - y[e] for e in x if e in y])
+    if len(d) < 2:
+        return None
+    half = float(student_t.ppf(0.975, len(d) - 1) * d.std(ddof=1) / np.sqrt(len(d)))
+    return {"mean": float(d.mean()), "ci95": [float(d.mean()) - half, float(d.mean()) + half]}
+
+
+def verdict(fleet_metrics: dict, episodes: list[dict], fleet: int) -> dict | None:
+    """Does PPO beat MaxWeight on total wait and on EVMT by more than the 95% intervals?
+
+    ``separate``: the two policies' intervals do not overlap; ``paired``: the interval
+    of the per-episode difference lies below zero (the sharper test, since both ran on
+    the same passengers).
+    """
+    ppo, mw = fleet_metrics.get("PPO"), fleet_metrics.get("MaxWeight")
+    if not ppo or not mw:
+        return None
+    out = {"separate": {}, "paired": {}, "difference": {}}
+    for key in ("total_wait_min", "evmt_miles"):
+        a, b = (ppo.get("ci95") or {}).get(key), (mw.get("ci95") or {}).get(key)
+        out["separate"][key] = bool(a and b and a[1] < b[0])
+        diff = paired_difference(episodes, fleet, key)
+        out["difference"][key] = diff
+        out["paired"][key] = bool(diff and diff["ci95"][1] < 0)
+    out["separate"]["both"] = out["separate"]["total_wait_min"] and out["separate"]["evmt_miles"]
+    out["paired"]["both"] = out["paired"]["total_wait_min"] and out["paired"]["evmt_miles"]
+    return out
+
+
+def build_context(params) -> dict:
+    met = read_json(EVAL_DIR / "metrics.json")
+    with open(EVAL_DIR / "episodes.csv", newline="") as f:
+        episodes = list(csv.DictReader(f))
+    paths = read_npz(EVAL_DIR / "sample_paths.npz")
+    sweep = read_json(SWEEP) if SWEEP.exists() else None
+    model = read_json(MODEL_DIR / "model.json")
+    from sim.fluid import fluid_bounds
+    from sim.scenario import load_model_dir
+
+    sc = load_model_dir(MODEL_DIR)
+    bounds = fluid_bounds(sc.lam, sc.tt, sc.dist).as_dict()
+    sweep_fleet = None
+    sweep_for_fleet: dict = {}
+    if sweep:
+        sweep_fleet = int(sweep["fleet"])
+        sweep_for_fleet = {f"PPO({float(a):g})": m for a, m in sweep["alphas"].items()}
+    fleets = []
+    for key, fm in met["fleets"].items():
+        fleet = int(key)
+        curves = read_live(LIVE_DIR / f"fleet_{fleet}")
+        training = read_json(Path("models/ppo") / f"fleet_{fleet}" / "summary.json") \
+            if (Path("models/ppo") / f"fleet_{fleet}" / "summary.json").exists() else None
+        fleets.append({
+            "fleet": fleet,
+            "rows": table(fm, paper_rows(fleet), params.alpha, sweep if sweep_fleet == fleet else None),
+            "verdict": verdict(fm, episodes, fleet),
+            "ppo": fm.get("PPO"), "mw": fm.get("MaxWeight"),
+            "paper_mw": PAPER_MW.get(fleet),
+            "scatter": inline_svg(scatter_figure(fm, fleet, sweep_for_fleet if sweep_fleet == fleet else None)),
+            "training": inline_svg(training_figure(curves, fleet)) if curves else None,
+            "validation": (inline_svg(v) if (v := validation_figure(curves, training and training.get("baseline"), fleet))
+                           else None),
+            "summary": training,
+            "path_ppo": sample_path_figure(paths, fleet, "PPO"),
+            "path_mw": sample_path_figure(paths, fleet, "MaxWeight"),
+            "saturated": fleet < bounds["min_fleet"],
+        })
+    trade = tradeoff_figure(sweep, paper_rows(sweep_fleet or 1000))
+    sweep_train_s = None
+    if sweep:
+        from sim.sweep import alpha_dir
+
+        done = [alpha_dir(a) / f"fleet_{sweep_fleet}" / "summary.json" for a in sweep["settings"]["alphas"]]
+        if all(p.exists() for p in done):
+            sweep_train_s = sum(read_json(p)["state"]["elapsed_s"] for p in done)
+    return {
+        "title": "Rebalancing results: PPO and the benchmarks",
+        "alpha": params.alpha,
+        "model": model,
+        "settings": met.get("settings", {}),
+        "fleets": fleets,
+        "tradeoff": inline_svg(trade) if trade else None,
+        "sweep": sweep,
+        "sweep_train_s": sweep_train_s,
+        "workers": params.ppo.workers,
+        "bounds": bounds,
+        "footer": f"Generated by reports.report_results from {model.get('source')} data, month {model.get('month')}.",
+    }
+
+
+def main() -> None:
+    params = params_mod.load()
+    if not (EVAL_DIR / "metrics.json").exists():
+        raise PipelineError(f"{EVAL_DIR / 'metrics.json'}: not found (run the evaluate stage first)")
+    html = render("results.html.j2", **build_context(params))
+    with atomic_outputs(REPORT) as (tmp,):
+        tmp.write_text(html)
+    print(f"wrote {REPORT} ({len(html) / 1e6:.1f} MB)", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    run_main(main)
