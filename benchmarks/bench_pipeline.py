@@ -30,8 +30,10 @@ REPO = Path(__file__).resolve().parents[1]
 # Runs a module as __main__ in a fresh interpreter and reports its own wall time and peak RSS.
 MEASURE = """
 import resource, runpy, sys, time, json
+module = sys.argv[1]
+sys.argv = [module]  # the stage sees no extra arguments, as under DVC
 t = time.perf_counter()
-runpy.run_module(sys.argv[1], run_name="__main__")
+runpy.run_module(module, run_name="__main__")
 print("BENCH " + json.dumps({"wall_s": time.perf_counter() - t,
       "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
 """
@@ -84,13 +86,12 @@ def prepare(work: Path, rows: int) -> None:
     params["data"]["sample_rows"] = rows
     (work / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     manifest = work / "data" / "raw" / "manifest.json"
-    if manifest.exists() and json.loads(manifest.read_text()).get("rows") == rows:
-        return
-    print(f"generating the sample month ({rows:,} rows) in {work} ...", file=sys.stderr)
-    stats, _ = run_measured(MEASURE, "pipeline.download", work)
-    print(f"  download (sample city): {stats['wall_s']:.1f} s, {stats['peak_rss_mib']:.0f} MiB", file=sys.stderr)
-    for stage in ("zones",):
-        run_measured(MEASURE, f"pipeline.{stage}", work)
+    if not (manifest.exists() and json.loads(manifest.read_text()).get("rows") == rows):
+        print(f"generating the sample month ({rows:,} rows) in {work} ...", file=sys.stderr)
+        stats, _ = run_measured(MEASURE, "pipeline.download", work)
+        print(f"  download (sample city): {stats['wall_s']:.1f} s, {stats['peak_rss_mib']:.0f} MiB", file=sys.stderr)
+    if not (work / "data" / "zones" / "zones.csv").exists():
+        run_measured(MEASURE, "pipeline.zones", work)  # fit and demand read the zone table
 
 
 def main() -> None:

@@ -1,4 +1,4 @@
-"""Stage ``clean``: the appendix's filters, as one lazy polars query.
+"""Stage ``clean``: the appendix's filters as lazy polars expressions, one streaming pass over the month.
 
 Steps, in the order of the paper's funnel (each keeps the rows of the previous):
 
@@ -51,10 +51,6 @@ def _in_cents(col: str, allowed: list[float]) -> pl.Expr:
     return _cents(col).is_in([round(a * 100) for a in allowed])
 
 
-def _seconds_of_day(t: dt.time) -> int:
-    return t.hour * 3600 + t.minute * 60 + t.second
-
-
 def rules(p: CleanParams, year: int, month: int) -> dict[str, pl.Expr]:
     """The named cleaning rules as boolean expressions (null counts as a failure)."""
     trip_s = (pl.col("tpep_dropoff_datetime") - pl.col("tpep_pickup_datetime")).dt.total_seconds()
@@ -78,10 +74,9 @@ def rules(p: CleanParams, year: int, month: int) -> dict[str, pl.Expr]:
 
 def step_masks(p: CleanParams, zone_ids: list[int], year: int, month: int) -> dict[str, pl.Expr]:
     """Cumulative boolean masks, one per funnel step."""
-    start, end = (_seconds_of_day(t) for t in p.window_times)
+    start, end = p.window_times
     pickup = pl.col("tpep_pickup_datetime")
-    tod = pickup.dt.hour().cast(pl.Int32) * 3600 + pickup.dt.minute().cast(pl.Int32) * 60 + pickup.dt.second()
-    window = tod.is_between(start, end, closed="left").fill_null(False)
+    window = pickup.dt.time().is_between(start, end, closed="left").fill_null(False)
     borough = (pl.col("PULocationID").is_in(zone_ids) & pl.col("DOLocationID").is_in(zone_ids)).fill_null(False)
     clean = pl.all_horizontal(list(rules(p, year, month).values()))
     cutoff = dt.date.fromisoformat(p.holiday_cutoff)
@@ -104,8 +99,15 @@ def run(p: CleanParams, borough: str, trips_path, lookup_path, year: int, month:
     rule_exprs = rules(p, year, month)
     entering_clean = masks["manhattan"]
 
+    # One streaming pass over the month keeps only the window's rows (about 4%: the
+    # reader decodes the other columns for those rows only); the rest is in memory.
+    try:
+        raw, window = pl.collect_all([lf.select(pl.len()), lf.filter(masks["window"])], engine="streaming")
+    except pl.exceptions.PolarsError as exc:
+        raise PipelineError(f"{trips_path}: could not be read: {exc}") from None
+    lf = window.lazy()
     counts_q = lf.select(
-        pl.len().alias("raw"),
+        pl.lit(raw.item(), dtype=pl.Int64).alias("raw"),
         *(m.sum().alias(name) for name, m in masks.items() if name != "raw"),
         *((entering_clean & ~r).sum().alias(f"rule:{name}") for name, r in rule_exprs.items()),
     )
@@ -126,10 +128,7 @@ def run(p: CleanParams, borough: str, trips_path, lookup_path, year: int, month:
         pickup.dt.date().alias("date"),
         (pickup.dt.weekday() - 1).cast(pl.Int8).alias("day_of_week"),
     )
-    try:
-        counts, daily, kept = pl.collect_all([counts_q, daily_q, kept_q], engine="streaming")
-    except pl.exceptions.PolarsError as exc:
-        raise PipelineError(f"{trips_path}: could not be read: {exc}") from None
+    counts, daily, kept = pl.collect_all([counts_q, daily_q, kept_q])
 
     row = counts.row(0, named=True)
     steps = [{"name": name, "rows": int(row[name])} for name in STEPS]

@@ -106,7 +106,10 @@ def scan_trips(path: str | Path) -> pl.LazyFrame:
     for canon, want in TRIP_COLUMNS.items():
         actual = cols[canon]
         have = schema[actual]
-        if isinstance(want, pl.Datetime):
+        if have == want:
+            # Untouched columns let polars push filters into the parquet reader.
+            exprs.append(pl.col(actual).alias(canon))
+        elif isinstance(want, pl.Datetime):
             exprs.append(_as_datetime(actual, have, path).alias(canon))
         elif have.is_numeric() or have == pl.Null:
             exprs.append(pl.col(actual).cast(want).alias(canon))
