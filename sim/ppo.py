@@ -306,10 +306,18 @@ def _run_policy(scenario, policy, arrivals, spec: EnvSpec) -> dict:
     }
 
 
+def scenario_digest(scenario) -> str:
+    """Fingerprint of the demand and network a policy is trained on (lambda_ij, t_ij, d_ij)."""
+    h = hashlib.sha256()
+    for a in (scenario.lam, scenario.tt, scenario.dist):
+        h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
+    return h.hexdigest()[:16]
+
+
 def run_settings(scenario, spec: EnvSpec, config: PPOConfig, seed: int) -> tuple[dict, str]:
     """Everything that determines a training run, and its digest (checkpoints resume only on a match)."""
     settings = {"config": dataclasses.asdict(config), "spec": spec.kwargs(), "seed": seed, "fleet": scenario.fleet,
-                "zones": list(scenario.zone_ids)}
+                "zones": list(scenario.zone_ids), "scenario": scenario_digest(scenario)}
     return settings, hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:16]
 
 

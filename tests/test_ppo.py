@@ -121,9 +121,13 @@ def test_training_is_deterministic_and_resumes_exactly(tmp_path, scenario):
     assert any("resuming" in m for m in logs)
     wa, wb = weights(a / "checkpoint.pt"), weights(b / "checkpoint.pt")
     assert all(torch.equal(wa[k], wb[k]) for k in wa)
-    # Other settings never resume from a stale checkpoint.
+    # Other settings, or another demand model, never resume from a stale checkpoint.
     logs.clear()
     train(scenario, SPEC, dataclasses.replace(SMOKE, lr=5e-4), b, seed=0, log=logs.append, stop_after=1)
+    assert any("other settings" in m for m in logs)
+    logs.clear()
+    other = dataclasses.replace(scenario, lam=scenario.lam * 1.1)
+    train(other, SPEC, dataclasses.replace(SMOKE, lr=5e-4), b, seed=0, log=logs.append, stop_after=1)
     assert any("other settings" in m for m in logs)
 
 
