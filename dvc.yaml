@@ -196,10 +196,10 @@ stages:
           cache: false
       - results/evaluate/tables:
           cache: false
+    metrics:
       - results/evaluate/metrics.json:
           cache: false
-    metrics:
-      - results/evaluate/summary.json:
+      - results/evaluate/summary.json:  # the headline numbers dvc exp show lists per experiment
           cache: false
 
   sweep:
