@@ -33,6 +33,7 @@ import numba
 import numpy as np
 
 from sim.policies.base import Decision, Policy, moves_to_y
+from sim.policies.kernels import longest_queue, send_one
 
 KERNEL_CODE = 2
 _U = np.uintp
@@ -45,15 +46,9 @@ def backpressure_kernel(need, spare, nbr, dist, beta, moves):
     dist[j, i] = d_ji in miles, beta in miles; ``moves`` as in MaxWeight's kernel.
     """
     m = 0
-    n = need.shape[0]
     k = nbr.shape[1]
     while True:
-        i = -1
-        most = 0
-        for a in range(n):
-            if need[a] > most:
-                most = need[a]
-                i = a
+        i = longest_queue(need)
         if i < 0:
             return m
         ui = _U(i)
@@ -69,15 +64,7 @@ def backpressure_kernel(need, spare, nbr, dist, beta, moves):
         if j < 0:
             need[ui] = 0  # no positive score: give node i up
             continue
-        if m > 0 and moves[m - 1, 0] == j and moves[m - 1, 1] == i:
-            moves[m - 1, 2] += 1
-        else:
-            moves[m, 0] = j
-            moves[m, 1] = i
-            moves[m, 2] = 1
-            m += 1
-        spare[_U(j)] -= 1
-        need[ui] -= 1
+        m = send_one(moves, m, j, i, need, spare)
 
 
 class BackPressure(Policy):

@@ -27,6 +27,7 @@ import numba
 import numpy as np
 
 from sim.policies.base import Decision, Policy, moves_to_y
+from sim.policies.kernels import longest_queue, send_one
 
 KERNEL_CODE = 1
 _U = np.uintp
@@ -41,15 +42,9 @@ def maxweight_kernel(need, spare, nbr, moves):
     Indices are cast to unsigned so that numba skips its negative-index test.
     """
     m = 0
-    n = need.shape[0]
     k = nbr.shape[1]
     while True:
-        i = -1
-        most = 0
-        for a in range(n):
-            if need[a] > most:
-                most = need[a]
-                i = a
+        i = longest_queue(need)
         if i < 0:
             return m
         ui = _U(i)
@@ -63,15 +58,7 @@ def maxweight_kernel(need, spare, nbr, moves):
         if j < 0:
             need[ui] = 0  # no neighbour can help: give node i up
             continue
-        if m > 0 and moves[m - 1, 0] == j and moves[m - 1, 1] == i:
-            moves[m - 1, 2] += 1
-        else:
-            moves[m, 0] = j
-            moves[m, 1] = i
-            moves[m, 2] = 1
-            m += 1
-        spare[_U(j)] -= 1
-        need[ui] -= 1
+        m = send_one(moves, m, j, i, need, spare)
 
 
 class MaxWeight(Policy):

@@ -1,0 +1,35 @@
+"""Compiled pieces the queue-serving kernels (MaxWeight, BackPressure) share."""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+_U = np.uintp  # unsigned indices: numba then skips its negative-index test
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")
+def longest_queue(need) -> int:
+    """Index of the longest remaining passenger queue (lowest index on ties), or -1 if none waits."""
+    i = -1
+    most = 0
+    for a in range(need.shape[0]):
+        if need[a] > most:
+            most = need[a]
+            i = a
+    return i
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False, inline="always")
+def send_one(moves, m, j, i, need, spare) -> int:
+    """Send one vehicle j -> i: append (or extend) the move row, update need and spare; return the row count."""
+    if m > 0 and moves[m - 1, 0] == j and moves[m - 1, 1] == i:
+        moves[m - 1, 2] += 1
+    else:
+        moves[m, 0] = j
+        moves[m, 1] = i
+        moves[m, 2] = 1
+        m += 1
+    spare[_U(j)] -= 1
+    need[_U(i)] -= 1
+    return m
