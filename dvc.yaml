@@ -248,6 +248,8 @@ stages:
       - reports/templates/base.html.j2
       - reports/templates/results.html.j2
       - sim/fluid.py
+      - sim/scenario.py
+      - sim/sweep.py
       - pipeline/paperdata/results_fleet_1000.csv
       - pipeline/paperdata/results_fleet_600.csv
       - data/model
@@ -258,6 +260,7 @@ stages:
       - dvclive/train
     params:
       - alpha
+      - ppo.workers
     outs:
       - reports/results.html:
           cache: false
