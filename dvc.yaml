@@ -145,7 +145,11 @@ stages:
     params:
       - seed
       - alpha
-      - sim
+      - sim.horizon_s
+      - sim.rebalance_interval
+      - sim.neighbors
+      - sim.dispatch_ratio
+      - sim.obs_due_intervals
       - eval.fleets
       - ppo.profile
       - ppo.iterations
@@ -222,7 +226,11 @@ stages:
       - data/model/model.json
     params:
       - seed
-      - sim
+      - sim.horizon_s
+      - sim.rebalance_interval
+      - sim.neighbors
+      - sim.dispatch_ratio
+      - sim.obs_due_intervals
       - eval.episodes
       - eval.seed
       - ppo.profile
