@@ -10,6 +10,8 @@ depends on alpha.
 
 from __future__ import annotations
 
+import csv
+import io
 import json
 import shutil
 
@@ -144,5 +146,10 @@ def test_alpha_experiment_reruns_only_what_depends_on_alpha(full):
     out = dvc("exp", "run", "-S", "alpha=100", cwd=full).stdout
     ran = {line.split("'")[1] for line in out.splitlines() if line.startswith("Running stage")}
     assert ran == {"train", "evaluate", "report_results"}, out
-    shown = dvc("exp", "show", "--csv", cwd=full).stdout
-    assert "1000.PPO.avg_wait_min" in shown and "600.PPO.evmt_miles" in shown
+    rows = list(csv.DictReader(io.StringIO(dvc("exp", "show", "--csv", cwd=full).stdout)))
+    exp = [r for r in rows if r["Experiment"]]
+    assert len(exp) == 1, rows
+    for fleet in ("1000", "600"):
+        for key in ("PPO.avg_wait_min", "PPO.evmt_miles", "MaxWeight.avg_wait_min"):
+            float(exp[0][f"{fleet}.{key}"])  # a number, recorded with the experiment
+    assert exp[0]["alpha"] == "100"
