@@ -11,9 +11,7 @@ bound on the fleet the demand needs.
 from __future__ import annotations
 
 import csv
-import io
 import sys
-import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -48,14 +46,6 @@ def paper_rows(fleet: int) -> list[dict]:
             if k != "algorithm":
                 r[k] = float(v) if v not in ("", None) else None
     return rows
-
-
-def read_npz(path: Path) -> dict[str, np.ndarray]:
-    out = {}
-    with zipfile.ZipFile(path) as zf:
-        for name in zf.namelist():
-            out[name.removesuffix(".npy")] = np.lib.format.read_array(io.BytesIO(zf.read(name)), allow_pickle=False)
-    return out
 
 
 def read_live(fleet_dir: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -251,7 +241,8 @@ def build_context(params) -> dict:
     met = read_json(EVAL_DIR / "metrics.json")
     with open(EVAL_DIR / "episodes.csv", newline="") as f:
         episodes = list(csv.DictReader(f))
-    paths = read_npz(EVAL_DIR / "sample_paths.npz")
+    with np.load(EVAL_DIR / "sample_paths.npz", allow_pickle=False) as npz:
+        paths = dict(npz)
     sweep = read_json(SWEEP) if SWEEP.exists() else None
     model = read_json(MODEL_DIR / "model.json")
     from sim.fluid import fluid_bounds

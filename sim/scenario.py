@@ -23,7 +23,6 @@ the ``m % n`` remaining ones go, one each, to the first zones in matrix order
 from __future__ import annotations
 
 import csv
-import json
 import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -31,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import PipelineError
-from pipeline.io import read_matrix_csv, write_json, write_matrix_csv
+from pipeline.io import read_json, read_matrix_csv, write_json, write_matrix_csv
 
 PAPERDATA = Path(__file__).resolve().parents[1] / "pipeline" / "paperdata"
 
@@ -220,12 +219,7 @@ def load_model_dir(model_dir: str | Path, fleet: int = 1000) -> Scenario:
     validate_distances(dist, str(path))
 
     path = d / MODEL_FILE
-    try:
-        meta = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise PipelineError(f"{path}: file not found") from None
-    except json.JSONDecodeError as exc:
-        raise PipelineError(f"{path}: not valid JSON: {exc}") from None
+    meta = read_json(path)
     speed = meta.get("speed_mph") if isinstance(meta, dict) else None
     if not isinstance(speed, (int, float)) or isinstance(speed, bool) or not speed > 0 or not math.isfinite(speed):
         raise PipelineError(f"{path}: expected a positive number 'speed_mph', got {speed!r}")
