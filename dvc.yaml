@@ -3,6 +3,9 @@
 # `params`) and every stage loads the whole file through `config` (the "params layer" deps below).
 # `deps` cover every first-party module a stage imports and every file it reads: tests/test_structure.py
 # checks the imports from the source, tests/test_pipeline_e2e.py the files read under `dvc repro`.
+# Every output is `persist: true`: DVC would otherwise delete a stage's previous outputs before running
+# it, so a failed or killed stage would leave none. The stage itself replaces its whole set of outputs
+# as one unit when it succeeds (common/outputs.py), and a failure leaves the previous set in place.
 stages:
   download:
     cmd: python -m pipeline.download
@@ -30,7 +33,8 @@ stages:
       - data.urls
       - data.local
     outs:
-      - data/raw
+      - data/raw:
+          persist: true
 
   clean:
     cmd: python -m pipeline.clean
@@ -52,11 +56,14 @@ stages:
       - borough
       - clean
     outs:
-      - data/clean/trips.parquet
+      - data/clean/trips.parquet:
+          persist: true
       - results/clean/funnel.json:
           cache: false
+          persist: true
       - results/clean/daily_counts.csv:
           cache: false
+          persist: true
 
   zones:
     cmd: python -m pipeline.zones
@@ -79,10 +86,13 @@ stages:
     outs:
       - data/zones/zones.csv:
           cache: false
+          persist: true
       - results/zones/summary.json:
           cache: false
+          persist: true
       - results/zones/shapes.geojson:
           cache: false
+          persist: true
 
   fit:
     cmd: python -m pipeline.fit
@@ -105,11 +115,15 @@ stages:
     outs:
       - results/fit/zones.csv:
           cache: false
+          persist: true
       - results/fit/daily_means.csv:
           cache: false
-      - results/fit/qq.csv
+          persist: true
+      - results/fit/qq.csv:
+          persist: true
       - results/fit/selected_zones.json:
           cache: false
+          persist: true
 
   demand:
     cmd: python -m pipeline.demand
@@ -133,8 +147,10 @@ stages:
     outs:
       - data/model:
           cache: false
+          persist: true
       - data/model_alt:
           cache: false
+          persist: true
 
   report_fits:
     cmd: python -m reports.report_fits
@@ -170,6 +186,7 @@ stages:
     outs:
       - reports/fits.html:
           cache: false
+          persist: true
 
   train:
     cmd: python -m sim.train
@@ -257,16 +274,21 @@ stages:
     outs:
       - results/evaluate/metrics.json:
           cache: false
+          persist: true
       - results/evaluate/episodes.csv:
           cache: false
+          persist: true
       - results/evaluate/sample_paths.npz:
           cache: false
+          persist: true
       - results/evaluate/tables:
           cache: false
+          persist: true
     metrics:
       # what `dvc exp show` and `dvc metrics diff` list: average wait and EVMT per fleet and policy
       - results/evaluate/summary.json:
           cache: false
+          persist: true
 
   sweep:
     cmd: python -m sim.sweep
@@ -315,9 +337,11 @@ stages:
           persist: true
       - results/sweep/metrics.json:
           cache: false
+          persist: true
     metrics:
       - results/sweep/summary.json:
           cache: false
+          persist: true
 
   report_results:
     cmd: python -m reports.report_results
@@ -364,6 +388,7 @@ stages:
     outs:
       - reports/results.html:
           cache: false
+          persist: true
 
 plots:
   - dvclive/train/fleet_1000/plots/metrics:

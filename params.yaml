@@ -55,7 +55,7 @@ sim:
   horizon_s: 36000                 # T: a 10-hour episode in 1-second steps
   rebalance_interval: 100          # Delta: seconds between rebalancing decisions (360 per episode)
   neighbors: all                   # k of Neighbor(i), nearest by travel time; all = n - 1 (see sim/policies)
-  dispatch_ratio: 0.5              # dpr: share of a node's idle vehicles one RL action sends
+  dispatch_ratio: {1000: 0.5, 600: 1.0}  # dpr: share of a node's idle vehicles one RL action sends; per fleet, or one number
   obs_due_intervals: 3             # K: observation shows vehicles due in each of the next K intervals
   backpressure_scale_miles: 0.25   # beta (miles) of BackPressure's score f (sim/policies/backpressure.py)
   backpressure_pull: all_before    # waiting (nodes with waiting passengers) | all | all_before (every node)
@@ -87,4 +87,4 @@ ppo:
   sweep:                           # the paper's trade-off: one PPO policy per alpha at one fleet size
     alphas: [0.01, 0.1, 1, 10, 100, 1000]
     fleet: 1000
-    iterations: 150                # null keeps the profile's value
+    iterations: null               # null keeps the profile's value (the main policies' budget, so alpha = 10 is the train stage's policy)

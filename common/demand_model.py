@@ -167,24 +167,34 @@ def _zones_text(model: DemandModel) -> str:
 
 def write(model: DemandModel, out_dir: str | Path) -> Path:
     """Validate ``model`` and write it as a model directory, all files or none."""
-    model.validate(str(out_dir))
-    out_dir = Path(out_dir)
+    return write_all([(model, out_dir)])[0]
+
+
+def write_all(models: list[tuple[DemandModel, str | Path]]) -> list[Path]:
+    """Validate every model, then write them all as one unit (all directories or none)."""
+    for model, out_dir in models:
+        model.validate(str(out_dir))
+    dirs = [Path(d) for _, d in models]
+    with atomic_outputs(*(d / name for d in dirs for name in FILES)) as tmp:
+        for k, (model, _) in enumerate(models):
+            _write_files(model, dict(zip(FILES, tmp[k * len(FILES):(k + 1) * len(FILES)])))
+    return dirs
+
+
+def _write_files(model: DemandModel, f: dict[str, Path]) -> None:
     ids = list(model.zone_ids)
     trip = model.mean_trip_time
     if trip is None:
         trip = np.full((model.n, model.n), np.nan)
     meta = {"schema_version": SCHEMA_VERSION, **model.info}
     meta["speed_mph"] = float(model.speed_mph)  # keeps its place when info already holds it
-    with atomic_outputs(*(out_dir / name for name in FILES)) as tmp:
-        f = dict(zip(FILES, tmp))
-        write_matrix_csv(f[RATE_FILE], ids, model.rate, RATE_FMT)
-        write_matrix_csv(f[INTERARRIVAL_FILE], ids, mean_interarrival(model.rate), INTERARRIVAL_FMT)
-        write_matrix_csv(f[TRIP_TIME_FILE], ids, trip, TRIP_TIME_FMT)
-        write_matrix_csv(f[DISTANCE_FILE], ids, model.distance, DISTANCE_FMT)
-        write_matrix_csv(f[TRAVEL_TIME_FILE], ids, model.travel_time, TRAVEL_TIME_FMT)
-        f[ZONES_FILE].write_text(_zones_text(model))
-        write_json(f[MODEL_FILE], meta)
-    return out_dir
+    write_matrix_csv(f[RATE_FILE], ids, model.rate, RATE_FMT)
+    write_matrix_csv(f[INTERARRIVAL_FILE], ids, mean_interarrival(model.rate), INTERARRIVAL_FMT)
+    write_matrix_csv(f[TRIP_TIME_FILE], ids, trip, TRIP_TIME_FMT)
+    write_matrix_csv(f[DISTANCE_FILE], ids, model.distance, DISTANCE_FMT)
+    write_matrix_csv(f[TRAVEL_TIME_FILE], ids, model.travel_time, TRAVEL_TIME_FMT)
+    f[ZONES_FILE].write_text(_zones_text(model))
+    write_json(f[MODEL_FILE], meta)
 
 
 # ------------------------------------------------------------------- reading

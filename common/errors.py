@@ -4,25 +4,72 @@ A :class:`UserError` is raised for bad input: a file that is missing,
 truncated or of the wrong kind, a missing column, a filter that leaves no rows,
 invalid parameters. Its message names the file, column, step or key and says
 what was expected. :func:`run_main` turns it into one line on stderr and exit
-status 2; anything else is a bug and keeps its traceback.
+status 2. An ``OSError`` that names a file (a folder that cannot be written,
+a full disk) is the machine's problem, not a bug, and gets one line too;
+anything else is a bug and keeps its traceback.
+
+:func:`run_main` also holds the *stage lock* (``.stage.lock`` in the working
+directory, an exclusive ``flock``) while the stage runs: when ``dvc`` is
+killed, the stage it started runs on as an orphan, and a second run in the
+same workspace must not write the same outputs at the same time. The lock is
+released by the kernel when its holder exits, however it exits.
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
+import os
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+LOCK_FILE = Path(".stage.lock")
 
 
 class UserError(Exception):
     """Bad input or parameters, explained for the user."""
 
 
-def run_main(main: Callable[[], object]) -> None:
-    """Run a stage's ``main`` and map :class:`UserError` to exit status 2."""
+@contextlib.contextmanager
+def stage_lock(name: str, path: Path = LOCK_FILE) -> Iterator[None]:
+    """Hold the workspace's stage lock, or fail at once naming the stage that holds it."""
     try:
-        main()
+        f = open(path, "a+")  # noqa: SIM115 (held for the stage's life)
+    except OSError:
+        yield  # a read-only workspace: nothing can be written, and prepare_outputs will say so
+        return
+    with f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.seek(0)
+            holder = f.read().strip() or "another process"
+            raise UserError(f"{path}: {holder} is still running in this workspace (a killed dvc leaves its "
+                            "stage running); wait for it to end or kill it, then rerun") from None
+        f.truncate(0)
+        f.write(f"stage {name} (pid {os.getpid()})\n")
+        f.flush()
+        yield
+
+
+def _stage_name() -> str:
+    spec = getattr(sys.modules.get("__main__"), "__spec__", None)
+    return spec.name if spec is not None else Path(sys.argv[0]).stem
+
+
+def run_main(main: Callable[[], object]) -> None:
+    """Run a stage's ``main`` under the stage lock; map :class:`UserError` to exit status 2."""
+    try:
+        with stage_lock(_stage_name()):
+            main()
     except UserError as exc:
         print(f"error: {exc}", file=sys.stderr)
+        sys.exit(2)
+    except OSError as exc:
+        if exc.filename is None:
+            raise
+        print(f"error: {exc.filename}: {exc.strerror or exc}", file=sys.stderr)
         sys.exit(2)
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)

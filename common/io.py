@@ -1,64 +1,20 @@
-"""Atomic, deterministic output files.
+"""Deterministic output files, and reading them back with errors that name the file.
 
-Stages write every output through :func:`atomic_outputs`: each path gets a
-temporary sibling, and only when the whole block succeeds are all of them
-renamed into place. A stage that fails therefore leaves no half-written output
-(and no mix of new and stale outputs from the same run).
+Stages write every output through :func:`atomic_outputs` (in
+:mod:`common.outputs`, re-exported here), which replaces a stage's outputs
+as one unit.
 """
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
-import os
-import shutil
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
-
-def _temp_sibling(path: Path) -> Path:
-    # Keep the suffix: some writers pick the format from it (matplotlib, geopandas).
-    return path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}")
-
-
-def _remove(path: Path) -> None:
-    if path.is_dir() and not path.is_symlink():
-        shutil.rmtree(path)
-    elif path.exists() or path.is_symlink():
-        path.unlink()
-
-
-@contextlib.contextmanager
-def atomic_outputs(*paths: str | Path) -> Iterator[list[Path]]:
-    """Yield temporary paths for ``paths``; rename them into place on success.
-
-    A temporary path may be written as a file or created as a directory.
-    On an exception every temporary path is removed and the targets are left
-    untouched.
-    """
-    targets = [Path(p) for p in paths]
-    temps = [_temp_sibling(p) for p in targets]
-    for target, tmp in zip(targets, temps):
-        target.parent.mkdir(parents=True, exist_ok=True)
-        _remove(tmp)
-    try:
-        yield temps
-    except BaseException:
-        for tmp in temps:
-            _remove(tmp)
-        raise
-    missing = [str(t) for t, tmp in zip(targets, temps) if not tmp.exists()]
-    if missing:
-        for tmp in temps:
-            _remove(tmp)
-        raise RuntimeError(f"stage did not write its outputs: {', '.join(missing)}")
-    for target, tmp in zip(targets, temps):
-        if target.is_dir() and not target.is_symlink():
-            shutil.rmtree(target)
-        os.replace(tmp, target)
+from common.outputs import atomic_outputs, prepare_outputs  # noqa: F401  (the stages' one import)
 
 
 def _json_default(obj: object) -> object:

@@ -39,17 +39,18 @@ def ordered_pair(v: list) -> list:
 
 
 def format_errors(exc: ValidationError, path: Path) -> str:
-    lines = [f"{path}: invalid parameters:"]
+    """One line: every problem, each naming its key (a message of several lines would be cut by tools)."""
+    problems = []
     for err in exc.errors():
         key = ".".join(str(p) for p in err["loc"])
         if err["type"] == "extra_forbidden":
-            lines.append(f"  unknown key '{key}'")
+            problems.append(f"unknown key '{key}'")
         elif err["type"] == "missing":
-            lines.append(f"  missing key '{key}'")
+            problems.append(f"missing key '{key}'")
         else:
             msg = err["msg"].removeprefix("Value error, ")
-            lines.append(f"  '{key}': {msg} (got {err.get('input')!r})")
-    return "\n".join(lines)
+            problems.append(f"'{key}': {msg} (got {err.get('input')!r})" if key else msg)
+    return f"{path}: invalid parameters: " + "; ".join(problems)
 
 
 def validate(model: type[M], raw: object, path: Path = PARAMS_FILE) -> M:

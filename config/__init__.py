@@ -51,6 +51,12 @@ class Params(Section):
                 f"sim.neighbors ({self.sim.neighbors}) must be at most fit.top_zones - 1 "
                 f"({self.fit.top_zones - 1}): a zone's neighbours are the other zones of the network"
             )
+        if isinstance(self.sim.dispatch_ratio, dict):
+            # The fleets PPO is trained for: eval.fleets when PPO is evaluated, and the sweep's fleet.
+            trained = sorted({*(self.eval.fleets if "PPO" in self.eval.policies else []), self.ppo.sweep.fleet})
+            if missing := [m for m in trained if m not in self.sim.dispatch_ratio]:
+                raise ValueError(f"sim.dispatch_ratio has no ratio for fleet {', '.join(map(str, missing))} "
+                                 f"(PPO is trained for fleets {trained})")
         return self
 
 

@@ -181,8 +181,8 @@ def main() -> None:
         },
     }
     model = dataclasses.replace(model, info={**provenance, **model.info})
-    demand_model.write(model, paths.MODEL_DIR)
-    demand_model.write(other_network(model, params.model), paths.MODEL_ALT_DIR)
+    # Both readings of the network as one unit: never a new model beside a stale other reading.
+    demand_model.write_all([(model, paths.MODEL_DIR), (other_network(model, params.model), paths.MODEL_ALT_DIR)])
     info = model.info
     print(
         f"{model.n} zones, {info['trips_between_zones']:,} trips over {len(info['days'])} days: "

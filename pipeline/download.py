@@ -39,7 +39,7 @@ from common.io import atomic_outputs, sha256_file, write_json
 from config import PARAMS_FILE, Params, load
 from common.paths import CACHE_DIR, RAW_DIR, RAW_LOOKUP, RAW_MANIFEST, RAW_TRIPS, RAW_ZONES
 from pipeline.samplecity import generate
-from pipeline.tlc import check_parquet, read_lookup
+from pipeline.tlc import SOURCE_KEYS, check_parquet, read_lookup
 
 
 TRIPS, ZONES, LOOKUP = RAW_TRIPS.name, RAW_ZONES.name, RAW_LOOKUP.name
@@ -149,7 +149,7 @@ def tlc_urls(params: Params) -> dict[str, str]:
     return {TRIPS: u.trips.format(year=d.year, month=d.month), ZONES: u.zones, LOOKUP: u.lookup}
 
 
-URL_PARAM = {TRIPS: "data.urls.trips", ZONES: "data.urls.zones", LOOKUP: "data.urls.lookup"}
+URL_PARAM = {name: f"data.urls.{key}" for name, key in SOURCE_KEYS.items()}  # as later stages' messages say
 
 
 def from_tlc(params: Params, out: Path, cache_dir: Path, **http_kw) -> dict:

@@ -6,16 +6,23 @@ integer or double ``passenger_count`` and ``RatecodeID``, nanosecond or
 microsecond timestamps, occasionally time-zone-aware timestamps. :func:`scan_trips`
 hides that: it returns a lazy frame with the canonical names and dtypes below, so
 the cleaning rules are written once.
+
+The stages read copies in ``data/raw``; :class:`RawLabel` names such a copy in
+messages together with the user's file (``data.local.*`` or ``data.urls.*``)
+it came from, as the download manifest records.
 """
 
 from __future__ import annotations
 
+import json
+from collections import Counter
 from pathlib import Path
 
 import polars as pl
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from common import paths
 from common.errors import UserError
 
 # Canonical name -> dtype of every column the pipeline uses.
@@ -65,11 +72,34 @@ def check_parquet(path: Path, what: str = "trips file", label: str | None = None
         raise UserError(f"{label}: {what} cannot be read as parquet: {exc}") from None
 
 
-def _column_map(names: list[str], path: Path) -> dict[str, str]:
-    """Map each canonical column to the file's spelling of it (case-insensitive)."""
-    by_lower: dict[str, str] = {}
+def _check_unique_names(names: list[str], label: str) -> None:
+    """No column may appear twice, and no column the pipeline uses may appear twice up to case.
+
+    An exact duplicate makes the file unreadable for polars. Names are matched
+    without case (TLC's spelling drifted across vintages), so ``RatecodeID``
+    beside ``ratecodeid`` leaves no way to tell which one holds the data;
+    unused columns (``airport_fee`` / ``Airport_fee``) may differ by case.
+    """
+    exact = [name for name, n in Counter(names).items() if n > 1]
+    if exact:
+        raise UserError(f"{label}: column {exact[0]} appears {names.count(exact[0])} times; "
+                        "expected each column once")
+    used = {canon.lower() for canon in TRIP_COLUMNS}
+    by_lower: dict[str, list[str]] = {}
     for name in names:
-        by_lower.setdefault(name.lower(), name)
+        by_lower.setdefault(name.lower(), []).append(name)
+    for spellings in by_lower.values():
+        if len(spellings) > 1 and spellings[0].lower() in used:
+            raise UserError(
+                f"{label}: columns {' and '.join(spellings)} differ only in case; column names are matched "
+                "without case, so expected only one of them (drop or rename the other)"
+            )
+
+
+def _column_map(names: list[str], label: str) -> dict[str, str]:
+    """Map each canonical column to the file's spelling of it (case-insensitive)."""
+    _check_unique_names(names, label)
+    by_lower = {name.lower(): name for name in names}
     found, missing = {}, []
     for canon in TRIP_COLUMNS:
         actual = by_lower.get(canon.lower())
@@ -79,13 +109,13 @@ def _column_map(names: list[str], path: Path) -> dict[str, str]:
             found[canon] = actual
     if missing:
         raise UserError(
-            f"{path}: missing required column(s) {', '.join(missing)}; "
+            f"{label}: missing required column(s) {', '.join(missing)}; "
             f"expected the TLC yellow-trip schema (found: {', '.join(names)})"
         )
     return found
 
 
-def _as_datetime(col: str, dtype: pl.DataType, path: Path) -> pl.Expr:
+def _as_datetime(col: str, dtype: pl.DataType, label: str) -> pl.Expr:
     expr = pl.col(col)
     if isinstance(dtype, pl.Datetime):
         if dtype.time_zone is not None:
@@ -94,15 +124,21 @@ def _as_datetime(col: str, dtype: pl.DataType, path: Path) -> pl.Expr:
         return expr.dt.cast_time_unit("us")
     if dtype == pl.String:
         return expr.str.to_datetime(time_unit="us", strict=False)
-    raise UserError(f"{path}: column {col} has type {dtype}, expected a timestamp")
+    raise UserError(f"{label}: column {col} has type {dtype}, expected a timestamp")
 
 
-def scan_trips(path: str | Path) -> pl.LazyFrame:
-    """Lazy frame of a TLC trips parquet with canonical names and dtypes."""
+def scan_trips(path: str | Path, label: str | None = None) -> pl.LazyFrame:
+    """Lazy frame of a TLC trips parquet with canonical names and dtypes.
+
+    Messages start with ``label`` (default: the path).
+    """
     path = Path(path)
-    check_parquet(path)
+    label = label or str(path)
+    parquet = check_parquet(path, label=label)
+    names = parquet.schema_arrow.names
+    parquet.close()
+    cols = _column_map(names, label)
     schema = pl.read_parquet_schema(path)
-    cols = _column_map(list(schema), path)
     exprs = []
     for canon, want in TRIP_COLUMNS.items():
         actual = cols[canon]
@@ -111,13 +147,13 @@ def scan_trips(path: str | Path) -> pl.LazyFrame:
             # Untouched columns let polars push filters into the parquet reader.
             exprs.append(pl.col(actual).alias(canon))
         elif isinstance(want, pl.Datetime):
-            exprs.append(_as_datetime(actual, have, path).alias(canon))
+            exprs.append(_as_datetime(actual, have, label).alias(canon))
         elif have.is_numeric() or have == pl.Null:
             exprs.append(pl.col(actual).cast(want).alias(canon))
         elif have == pl.String:
             exprs.append(pl.col(actual).str.strip_chars().cast(want, strict=False).alias(canon))
         else:
-            raise UserError(f"{path}: column {actual} has type {have}, expected a number")
+            raise UserError(f"{label}: column {actual} has type {have}, expected a number")
     return pl.scan_parquet(path).select(exprs)
 
 
@@ -154,10 +190,62 @@ def read_lookup(path: str | Path, label: str | None = None) -> pl.DataFrame:
     )
 
 
-def borough_ids(lookup: pl.DataFrame, borough: str, path: str | Path) -> list[int]:
-    """LocationIDs of ``borough`` (case-insensitive), or a UserError if it has none."""
+def borough_ids(lookup: pl.DataFrame, borough: str, label: object) -> list[int]:
+    """LocationIDs of ``borough`` (case-insensitive), or a UserError naming the lookup's ``label`` if none."""
     ids = lookup.filter(pl.col("Borough").str.to_lowercase() == borough.lower())["LocationID"]
     if ids.is_empty():
         known = sorted(set(lookup["Borough"].drop_nulls().to_list()))
-        raise UserError(f"{path}: no zones in borough '{borough}' (param 'borough'); boroughs present: {known}")
+        raise UserError(f"{label}: no zones in borough '{borough}' (param 'borough'); boroughs present: {known}")
     return sorted(ids.unique().to_list())
+
+
+# ---------------------------------------------------------- where data/raw came from
+#: data/raw file name -> its key under ``data.local`` and ``data.urls`` (the names pipeline.download writes).
+SOURCE_KEYS = {paths.RAW_TRIPS.name: "trips", paths.RAW_ZONES.name: "zones", paths.RAW_LOOKUP.name: "lookup"}
+
+
+def _manifest_entry(manifest: object, name: str) -> dict | None:
+    """The manifest's entry for file ``name``; None if the manifest is not the expected shape."""
+    files = manifest.get("files") if isinstance(manifest, dict) else None
+    if not isinstance(files, list):
+        return None
+    return next((f for f in files if isinstance(f, dict) and f.get("name") == name), None)
+
+
+def origin_label(raw_path: str | Path, manifest: object) -> str:
+    """``raw_path`` named with the user's file it came from, as the download manifest records it.
+
+    E.g. ``data.local.zones (/home/me/zones.zip, copied to data/raw/taxi_zones.zip)``: an error
+    found in the copy is fixed in the user's file. The bare path where the manifest does not say
+    (the sample city's files, no manifest, an unexpected one).
+    """
+    raw_path = Path(raw_path)
+    key = SOURCE_KEYS.get(raw_path.name)
+    entry = _manifest_entry(manifest, raw_path.name)
+    if key is None or entry is None:
+        return str(raw_path)
+    if "url" in entry:
+        return f"data.urls.{key} ({entry['url']}, downloaded to {raw_path})"
+    if "path" in entry:
+        how = "zipped into" if "members" in entry else "copied to"  # download zips a local .shp
+        return f"data.local.{key} ({entry['path']}, {how} {raw_path})"
+    return str(raw_path)
+
+
+class RawLabel:
+    """:func:`origin_label` of a data/raw file, reading the manifest only when put in a message.
+
+    A stage whose outputs do not depend on the manifest (zones) does not list it among its DVC
+    deps, so it must not read it on a run that succeeds; formatting this label happens only on
+    the way to an error.
+    """
+
+    def __init__(self, raw_path: str | Path, manifest_path: str | Path = paths.RAW_MANIFEST):
+        self.raw_path, self.manifest_path = Path(raw_path), Path(manifest_path)
+
+    def __str__(self) -> str:
+        try:
+            manifest = json.loads(self.manifest_path.read_text())
+        except (OSError, ValueError):  # a label must not raise an error of its own: keep the bare path
+            manifest = None
+        return origin_label(self.raw_path, manifest)

@@ -28,6 +28,7 @@ from pathlib import Path
 
 import geopandas as gpd
 import numpy as np
+import pandas as pd
 import polars as pl
 from pyogrio.errors import DataLayerError, DataSourceError
 from pyproj import CRS
@@ -39,41 +40,54 @@ import config as params_mod
 from common import paths
 from common.errors import UserError, run_main
 from common.io import atomic_outputs, write_json
-from pipeline.tlc import borough_ids, read_lookup
+from pipeline.tlc import RawLabel, borough_ids, read_lookup
 
 PAPER_NETWORK_ZONES = 63
 PAPER_DROPPED = [194]  # the connected zone missing from the authors' 63-zone matrix (paper/README.md)
 SIMPLIFY_FT = 60  # outline tolerance of the map's shapes: invisible at report size, ~20x fewer vertices
 
 
-def read_zone_file(path: str | Path) -> gpd.GeoDataFrame:
-    """Read a TLC zone shapefile (or a zip of one) with a ``LocationID`` column."""
+def read_zone_file(path: str | Path, label: object = None) -> gpd.GeoDataFrame:
+    """Read a TLC zone shapefile (or a zip of one) with a ``LocationID`` column.
+
+    Messages start with ``label`` (default: the path): the stage passes the user's file it came from.
+    """
     path = Path(path)
+    label = label or path
     if not path.is_file():
-        raise UserError(f"{path}: zone file not found")
+        raise UserError(f"{label}: zone file not found")
     if path.suffix.lower() == ".zip":
         try:
             with zipfile.ZipFile(path) as z:
                 shps = [n for n in z.namelist() if n.lower().endswith(".shp")]
         except zipfile.BadZipFile:
-            raise UserError(f"{path}: zone file is not a valid zip archive") from None
+            raise UserError(f"{label}: zone file is not a valid zip archive") from None
         if len(shps) != 1:
-            raise UserError(f"{path}: expected exactly one .shp inside the zip, found {shps or 'none'}")
+            raise UserError(f"{label}: expected exactly one .shp inside the zip, found {shps or 'none'}")
         source = f"zip://{path.resolve()}!{shps[0]}"
     else:
         source = str(path)
     try:
         gdf = gpd.read_file(source, engine="pyogrio")
     except (DataSourceError, DataLayerError, OSError) as exc:  # GDAL's text says what is wrong
-        raise UserError(f"{path}: cannot read the zone shapefile: {exc}") from None
+        raise UserError(f"{label}: cannot read the zone shapefile: {exc}") from None
     cols = {c.lower(): c for c in gdf.columns}
     if "locationid" not in cols:
-        raise UserError(f"{path}: zone file has no LocationID column (columns: {', '.join(gdf.columns)})")
+        raise UserError(f"{label}: zone file has no LocationID column (columns: {', '.join(gdf.columns)})")
     gdf = gdf.rename(columns={cols["locationid"]: "LocationID"})
     if gdf.crs is None:
-        raise UserError(f"{path}: zone file has no coordinate reference system (.prj missing?)")
-    gdf["LocationID"] = gdf["LocationID"].astype("int64")
+        raise UserError(f"{label}: zone file has no coordinate reference system (.prj missing?)")
+    gdf["LocationID"] = _integer_ids(gdf["LocationID"], label)
     return gdf[["LocationID", "geometry"]]
+
+
+def _integer_ids(ids: pd.Series, label: object) -> pd.Series:
+    """The LocationID column as int64; empty or fractional IDs are a UserError, not a cast's ValueError."""
+    numeric = pd.to_numeric(ids, errors="coerce")
+    bad = ids[numeric.isna() | (numeric % 1 != 0)]
+    if len(bad):
+        raise UserError(f"{label}: column LocationID has non-integer values, e.g. {bad.head(3).tolist()}")
+    return numeric.astype("int64")
 
 
 def adjacency_components(geoms: gpd.GeoSeries) -> np.ndarray:
@@ -96,15 +110,18 @@ def check_metric_crs(metric_crs: str) -> None:
                         "e.g. EPSG:2263")
 
 
-def build(zone_path, lookup_path, borough: str, metric_crs: str) -> tuple[pl.DataFrame, dict, gpd.GeoDataFrame]:
+def build(zone_path, lookup_path, borough: str, metric_crs: str, zone_label: object = None,
+          lookup_label: object = None) -> tuple[pl.DataFrame, dict, gpd.GeoDataFrame]:
+    """The zones table, summary and dissolved zones; messages name the files by their labels (default: paths)."""
+    zone_label, lookup_label = zone_label or zone_path, lookup_label or lookup_path
     check_metric_crs(metric_crs)
-    lookup = read_lookup(lookup_path)
-    ids = borough_ids(lookup, borough, lookup_path)
-    gdf = read_zone_file(zone_path)
+    lookup = read_lookup(lookup_path, lookup_label)
+    ids = borough_ids(lookup, borough, lookup_label)
+    gdf = read_zone_file(zone_path, zone_label)
     gdf = gdf[gdf["LocationID"].isin(ids)]
     if gdf.empty:
         raise UserError(
-            f"{zone_path}: no shapes for the {len(ids)} zones of borough '{borough}' in {lookup_path}"
+            f"{zone_label}: no shapes for the {len(ids)} zones of borough '{borough}' in {lookup_label}"
         )
     gdf = gdf.to_crs(metric_crs)
     zones = gdf.dissolve(by="LocationID", sort=True).reset_index()
@@ -161,7 +178,9 @@ def write_shapes(zones: gpd.GeoDataFrame, path: Path) -> None:
 
 def main() -> None:
     params = params_mod.load()
-    table, summary, zones = build(paths.RAW_ZONES, paths.RAW_LOOKUP, params.borough, params.zones.metric_crs)
+    # Errors name the user's files (data.local.* or data.urls.*) beside the copies in data/raw.
+    table, summary, zones = build(paths.RAW_ZONES, paths.RAW_LOOKUP, params.borough, params.zones.metric_crs,
+                                  RawLabel(paths.RAW_ZONES), RawLabel(paths.RAW_LOOKUP))
     with atomic_outputs(paths.ZONES_TABLE, paths.ZONES_SUMMARY, paths.ZONES_SHAPES) as (t_table, t_sum, t_shapes):
         table.write_csv(t_table)
         write_json(t_sum, summary)

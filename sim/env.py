@@ -22,9 +22,14 @@ in 1..k sends floor(dpr * v_i) idle vehicles (dpr = ``dispatch_ratio``, v_i =
 max(v_i - p_i, 0) before matching) to Neighbor(i)[c - 1], the c-th nearest
 node by travel time. A tiny epsilon (1e-9) guards the floor against binary
 rounding (0.29 * 100 must give 29). Every action is feasible. The paper gives
-no dpr; the default 0.5 lets a node spread its surplus over successive
-decisions and keep vehicles for its own next passengers (a lone idle vehicle
-never moves). For scale, a naive "send towards the longest neighbouring queue"
+no dpr and calls it tunable; ``sim.dispatch_ratio`` may give one per fleet.
+The defaults: 0.5 at 1,000 vehicles lets a node spread its surplus over
+successive decisions and keep vehicles for its own next passengers; at 600
+vehicles few nodes hold more than one or two idle vehicles, floor(0.5 v)
+moves none of a lone one, and 1.0 learns far faster (on the paper's demand,
+validation waits after 150 iterations: 9.8 min with 0.5, 3.9 min with 1.0,
+MaxWeight 4.4; at 1,000 vehicles after 275 iterations 1.0 still waited
+1.3 min where 0.5 was at 0.4). For scale, a naive "send towards the longest neighbouring queue"
 rule through this action space gives, on the paper-like test scenario (tests/scenarios.py), an average
 wait of 0.14 / 0.38 / 1.12 min at fleet 1000 and 12.6 / 5.0 / 2.6 min at 600
 for dpr 0.25 / 0.5 / 1 (MaxWeight: 0.26 and 1.9 min).

@@ -67,7 +67,7 @@ import numpy as np
 import config as params_mod
 from common import demand_model
 from common.errors import run_main
-from common.io import atomic_outputs, dumps_json
+from common.io import atomic_outputs, dumps_json, prepare_outputs
 from common.paths import MODEL_DIR, MODELS_DIR, PAPER_DIR
 from sim.arrivals import episode_seed_sequence, paper_episode, sample_episode
 from sim.core import EpisodeResult
@@ -358,13 +358,19 @@ def summary(met: dict) -> dict:
     return {f: {name: {k: m[k] for k in SUMMARY_KEYS} for name, m in fm.items()} for f, fm in met["fleets"].items()}
 
 
+OUTPUT_NAMES = ("metrics.json", "summary.json", "episodes.csv", "sample_paths.npz", "tables")
+
+
+def output_paths(out: Path) -> list[Path]:
+    return [out / n for n in OUTPUT_NAMES]
+
+
 def write_outputs(out: Path, runs: list[Run], scenario: Scenario, settings: dict, alpha: float, interval_s: int,
                   other_network: dict | None = None, backpressure: list[dict] | None = None) -> dict:
     met = metrics(runs, settings)
     met["other_network"] = other_network
     met["backpressure_readings"] = backpressure
-    names = ("metrics.json", "summary.json", "episodes.csv", "sample_paths.npz", "tables")
-    with atomic_outputs(*(out / n for n in names)) as tmp:
+    with atomic_outputs(*output_paths(out)) as tmp:
         metrics_json, summary_json, episodes, paths, tables = tmp
         metrics_json.write_text(dumps_json(met))
         summary_json.write_text(dumps_json(summary(met)))
@@ -408,6 +414,7 @@ def main(argv: list[str] | None = None) -> None:
     factories = policy_factories(list(ev.policies), config)
     scenario = load_model_dir(args.model_dir)
     alt_model = demand_model.read(args.alt_model_dir) if args.alt_model_dir is not None else None
+    prepare_outputs(*output_paths(args.out))  # before minutes of episodes, not after
     t0 = time.perf_counter()
     runs = evaluate(scenario, list(ev.fleets), factories, ev.episodes, ev.seed, sp.horizon_s,
                     sp.rebalance_interval, sp.obs_due_intervals, clip=sp.invalid_action == "clip")

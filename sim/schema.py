@@ -13,6 +13,9 @@ from pydantic import Field, field_validator, model_validator
 from common.params import NonNegFloat, PosFloat, PosInt, Section
 
 
+Ratio = Annotated[float, Field(gt=0, le=1)]
+
+
 # ---------------------------------------------------------------------------- sim
 class SimParams(Section):
     horizon_s: PosInt = 36_000                  # T, steps (seconds) per episode
@@ -20,7 +23,9 @@ class SimParams(Section):
     # k of Neighbor(i), nearest by travel time; "all": every other zone (k = n - 1), as the authors'
     # final configurations (k = 30, capped at the network's size).
     neighbors: Annotated[int, Field(ge=1)] | Literal["all"] = "all"
-    dispatch_ratio: Annotated[float, Field(gt=0, le=1)] = 0.5  # dpr of the RL action
+    # dpr of the RL action: the share of a node's idle vehicles one action sends; one number for every
+    # fleet, or one per fleet size (the paper calls it tunable and gives no value; see sim/env.py).
+    dispatch_ratio: Ratio | dict[PosInt, Ratio] = 0.5
     obs_due_intervals: Annotated[int, Field(ge=1, le=50)] = 3  # K, look-ahead of the observation
     # BackPressure's readings (sim/policies/backpressure.py; defaults: the closest to the paper's Tables 1-2)
     backpressure_scale_miles: PosFloat = 0.25   # beta (miles) of the score function f
@@ -31,6 +36,17 @@ class SimParams(Section):
     costsensitive_time_limit_s: PosFloat = 2.0  # HiGHS time limit per CostSensitive decision
     costsensitive_lookahead_intervals: Annotated[int, Field(ge=0, le=50)] = 1  # H: v_i = idle + due within H
     invalid_action: Literal["raise", "clip"] = "raise"  # a decision breaking sum_j y_ij <= v_i
+
+    def dispatch_ratio_for(self, fleet: int) -> float:
+        """dpr for a fleet of ``fleet`` vehicles (a fleet missing from a mapping is a UserError)."""
+        if isinstance(self.dispatch_ratio, dict):
+            if fleet not in self.dispatch_ratio:
+                from common.errors import UserError
+
+                raise UserError(f"sim.dispatch_ratio: no ratio for fleet {fleet}; expected one of "
+                                f"{sorted(self.dispatch_ratio)} or a single number")
+            return float(self.dispatch_ratio[fleet])
+        return float(self.dispatch_ratio)
 
     @model_validator(mode="after")
     def _whole_intervals(self) -> "SimParams":

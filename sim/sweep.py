@@ -21,7 +21,7 @@ from pathlib import Path
 
 import config as params_mod
 from common.errors import run_main
-from common.io import atomic_outputs, write_json
+from common.io import atomic_outputs, prepare_outputs, write_json
 from common.paths import MODEL_DIR
 
 OUT = Path("results/sweep/metrics.json")
@@ -43,6 +43,7 @@ def main() -> None:
 
     params = params_mod.load()
     sw = params.ppo.sweep
+    prepare_outputs(OUT, SUMMARY)
     t0 = time.perf_counter()
     jobs = [{"params_file": "params.yaml", "model_dir": str(MODEL_DIR), "fleet": sw.fleet, "alpha": a,
              "out": str(alpha_dir(a) / f"fleet_{sw.fleet}"), "iterations": sw.iterations} for a in sw.alphas]

@@ -184,6 +184,12 @@ def _validation(scenario, spec: EnvSpec, episodes: int, seed: int):
     return [sample_episode(scenario.lam, spec.horizon_s, episode_seed_sequence(seed, e)) for e in range(episodes)]
 
 
+def _log_row(live, row: dict) -> None:
+    for k, v in row.items():
+        live.log_metric(k, v)
+    live.next_step()
+
+
 def _run_policy(scenario, policy, arrivals, spec: EnvSpec) -> dict:
     from sim.runner import run_episodes
 
@@ -214,11 +220,6 @@ def run_settings(scenario, spec: EnvSpec, config: PPOConfig, seed: int) -> tuple
     settings = {"config": dataclasses.asdict(config), "spec": spec.kwargs(), "seed": seed, "fleet": scenario.fleet,
                 "zones": list(scenario.zone_ids), "scenario": scenario_digest(scenario)}
     return settings, hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:16]
-
-
-def can_resume(out_dir: Path, digest: str) -> bool:
-    ckpt = Path(out_dir) / "checkpoint.pt"
-    return ckpt.exists() and load_checkpoint(ckpt).get("digest") == digest
 
 
 def train(
@@ -255,8 +256,10 @@ def train(
     baseline = _run_policy(scenario, MaxWeight(scenario, PolicyConfig(
         neighbors=spec.neighbors, interval_s=spec.rebalance_interval, due_intervals=spec.obs_due_intervals)),
         val_arrivals, spec)
+    # history: every iteration's logged row, saved with the checkpoint, so that a resumed run (or one
+    # rerun after it finished) rewrites its whole training log instead of depending on the old files.
     state = {"iteration": 0, "elapsed_s": 0.0, "best_cost": None, "best_iteration": None,
-             "first_beat_s": None, "first_beat_iteration": None, "decisions": 0}
+             "first_beat_s": None, "first_beat_iteration": None, "decisions": 0, "history": []}
 
     ckpt_path, policy_path = out_dir / "checkpoint.pt", out_dir / "policy.pt"
     if ckpt_path.exists():
@@ -271,10 +274,11 @@ def train(
                 ret_rms.load(ckpt["ret_rms"])
             state.update(json.loads(ckpt["state"]))
             log(f"resuming from {ckpt_path} at iteration {state['iteration']}")
-            if live is not None:
-                live.step = state["iteration"]  # iterations after the checkpoint are redone, and re-logged
         else:
             log(f"{ckpt_path} has other settings: starting afresh")
+    if live is not None:
+        for row in state["history"]:  # iterations after the checkpoint are redone, and logged then
+            _log_row(live, row)
 
     def snapshot() -> dict:
         return {"digest": digest, "agent": agent.state_dict(), "optimizer": opt.state_dict(),
@@ -378,6 +382,7 @@ def train(
             "decisions_per_s": T * B / wall,
             "elapsed_s": state["elapsed_s"],
         })
+        state["history"].append(row)  # before the checkpoint below saves it (with the validation added)
         if state["iteration"] % config.checkpoint_every == 0 or state["iteration"] == config.iterations:
             val = evaluate_now()
             beats = val["total_wait_min"] < baseline["total_wait_min"] and val["evmt_miles"] < baseline["evmt_miles"]
@@ -390,16 +395,14 @@ def train(
                 save_checkpoint(policy_path, policy_blob(state["iteration"], val))
             save_checkpoint(ckpt_path, snapshot())
         if live is not None:
-            for k, v in row.items():
-                live.log_metric(k, v)
-            live.next_step()
+            _log_row(live, row)
         log(f"[{scenario.fleet}] it {state['iteration']:>4}/{config.iterations} "
             f"reward {row['episode_reward']:11.1f} wait {row['avg_wait_min']:7.3f} min "
             f"EVMT {row['evmt_miles']:8.1f} mi  {row['decisions_per_s']:6.0f} dec/s"
             + (f"  val wait {row['val_avg_wait_min']:.3f} EVMT {row['val_evmt_miles']:.0f}"
                f" (MaxWeight {baseline['avg_wait_min']:.3f}, {baseline['evmt_miles']:.0f})" if "val_cost" in row else ""))
         ran += 1
-    summary = {"state": state, "baseline": baseline, "digest": digest, "finished": state["iteration"] >= config.iterations}
+    summary = {"state": {k: v for k, v in state.items() if k != "history"}, "baseline": baseline, "digest": digest, "finished": state["iteration"] >= config.iterations}
     if summary["finished"]:
         (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
@@ -415,46 +418,81 @@ def resolve_config(ppo, iterations: int | None = None) -> PPOConfig:
     return PPOConfig.from_profile(ppo.profile, **overrides)
 
 
-def spec_from_params(params, alpha: float | None = None) -> EnvSpec:
+def spec_from_params(params, fleet: int, alpha: float | None = None) -> EnvSpec:
     s = params.sim
     return EnvSpec(alpha=params.alpha if alpha is None else alpha, neighbors=s.neighbors,
-                   dispatch_ratio=s.dispatch_ratio, rebalance_interval=s.rebalance_interval,
+                   dispatch_ratio=s.dispatch_ratio_for(fleet), rebalance_interval=s.rebalance_interval,
                    horizon_s=s.horizon_s, obs_due_intervals=s.obs_due_intervals,
                    evmt_unit=params.reward.evmt_unit, queue_weights=params.reward.queue_weights)
 
 
-def _train_one(job: dict) -> dict:
-    """Train one (fleet, alpha) job in this process; logs with DVCLive when asked."""
+def _job_setup(job: dict):
+    """The params, settings, scenario and env spec of one job, validated (raises UserError)."""
     import config as params_mod
+    from sim.env import Encoding
     from sim.scenario import load_model_dir
 
     params = params_mod.load(job["params_file"])
     config = resolve_config(params.ppo, job.get("iterations"))
     scenario = load_model_dir(job["model_dir"], fleet=job["fleet"])
-    spec = spec_from_params(params, job["alpha"])
+    spec = spec_from_params(params, job["fleet"], job["alpha"])
+    # Builds the observation, action and neighbour tables: a k beyond this model's zones fails here.
+    Encoding(scenario, spec.alpha, spec.neighbors, spec.dispatch_ratio, spec.obs_due_intervals,
+             spec.rebalance_interval, spec.evmt_unit, spec.queue_weights)
+    return params, config, scenario, spec
+
+
+def check_jobs(jobs: list[dict]) -> None:
+    """Everything a run needs, checked before any output is touched: params, model, k, writable folders."""
+    from common.outputs import prepare_outputs
+
+    for job in jobs:
+        _job_setup(job)
+        prepare_outputs(job["out"])
+        if job.get("live_dir"):
+            prepare_outputs(job["live_dir"])
+
+
+def _train_one(job: dict) -> dict:
+    """Train one (fleet, alpha) job in this process; logs with DVCLive when asked.
+
+    The DVCLive log is written into a temporary folder and swapped in whole at
+    the end (:func:`common.outputs.atomic_outputs`): a run that fails or is
+    killed leaves the previous log as it was; a resumed run rewrites the log
+    from the checkpoint's history.
+    """
+    from common.outputs import atomic_outputs
+
+    params, config, scenario, spec = _job_setup(job)
     out = Path(job["out"])
-    settings, digest = run_settings(scenario, spec, config, params.seed)
+    settings, _digest = run_settings(scenario, spec, config, params.seed)
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(dumps_json(settings))
-    live = None
+    tag = f"fleet {job['fleet']}, alpha {job['alpha']:g}"
+    t0 = time.perf_counter()
+
+    def run(live) -> dict:
+        return train(scenario, spec, config, out, params.seed, live=live,
+                     log=lambda m: print(f"{tag}: {m}", file=sys.stderr, flush=True))
+
     if job.get("live_dir"):
         from dvclive import Live
 
-        live = Live(job["live_dir"], resume=can_resume(out, digest), dvcyaml=None, save_dvc_exp=False, report=None)
-        live.log_params({"profile": params.ppo.profile, **settings["config"], **settings["spec"],
-                         "seed": params.seed, "fleet": scenario.fleet})
-    t0 = time.perf_counter()
-    tag = f"fleet {job['fleet']}, alpha {job['alpha']:g}"
-    summary = train(scenario, spec, config, out, params.seed, live=live,
-                    log=lambda m: print(f"{tag}: {m}", file=sys.stderr, flush=True))
-    if live is not None:
-        live.end()
+        with atomic_outputs(job["live_dir"]) as (tmp,):
+            live = Live(str(tmp), resume=False, dvcyaml=None, save_dvc_exp=False, report=None)
+            live.log_params({"profile": params.ppo.profile, **settings["config"], **settings["spec"],
+                             "seed": params.seed, "fleet": scenario.fleet})
+            summary = run(live)
+            live.end()
+    else:
+        summary = run(None)
     summary["wall_s"] = time.perf_counter() - t0
     summary["job"] = {k: job[k] for k in ("fleet", "alpha")}
     return summary
 
 
 def run_jobs(jobs: list[dict], workers: int) -> list[dict]:
+    check_jobs(jobs)
     if workers <= 1 or len(jobs) == 1:
         return [_train_one(j) for j in jobs]
     import multiprocessing as mp

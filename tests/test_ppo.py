@@ -140,7 +140,8 @@ def test_train_stage_resumes_after_sigkill(tmp_path, scenario):
     model = write_model_dir(scenario, tmp_path / "model")
     params = yaml.safe_load((REPO / "params.yaml").read_text())
     params["eval"]["fleets"] = [scenario.fleet]
-    params["sim"].update(horizon_s=SPEC.horizon_s, neighbors=SPEC.neighbors, obs_due_intervals=SPEC.obs_due_intervals)
+    params["sim"].update(horizon_s=SPEC.horizon_s, neighbors=SPEC.neighbors, obs_due_intervals=SPEC.obs_due_intervals,
+                         dispatch_ratio=SPEC.dispatch_ratio)
     params["ppo"].update(profile="smoke", iterations=40, workers=1)
     (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
 
@@ -168,7 +169,11 @@ def test_train_stage_resumes_after_sigkill(tmp_path, scenario):
     wk = weights(tmp_path / "killed" / f"fleet_{scenario.fleet}" / "checkpoint.pt")
     wc = weights(tmp_path / "clean" / f"fleet_{scenario.fleet}" / "checkpoint.pt")
     assert all(torch.equal(wk[k], wc[k]) for k in wk)
-    # DVCLive logged every iteration across the kill (one redone after the checkpoint may appear twice).
-    tsv = tmp_path / "live_killed" / f"fleet_{scenario.fleet}" / "plots" / "metrics" / "policy_loss.tsv"
-    steps = {int(line.split("\t")[0]) for line in tsv.read_text().strip().splitlines()[1:]}
-    assert steps == set(range(40))
+    # The log of the resumed run is rewritten from the checkpoint's history: every iteration once, in order,
+    # with the values of the uninterrupted run (wall-clock figures aside).
+    def log(name):
+        tsv = tmp_path / name / f"fleet_{scenario.fleet}" / "plots" / "metrics" / "policy_loss.tsv"
+        return [line.split("\t") for line in tsv.read_text().strip().splitlines()[1:]]
+
+    assert [int(step) for step, _ in log("live_killed")] == list(range(40))
+    assert log("live_killed") == log("live_clean")

@@ -28,7 +28,7 @@ def setup(tmp_path_factory):
     root = tmp_path_factory.mktemp("eval")
     model = write_model_dir(random_scenario(31, n=5, rate=0.4, max_tt=300), root / "model")
     raw = yaml.safe_load((REPO / "params.yaml").read_text())
-    raw["sim"].update(horizon_s=3000, neighbors=3)
+    raw["sim"].update(horizon_s=3000, neighbors=3, dispatch_ratio={90: 0.5, 60: 1.0, raw["ppo"]["sweep"]["fleet"]: 0.5})
     raw["eval"].update(episodes=3, fleets=[90, 60],
                        policies=["MaxWeight", "BackPressure", "Proportional", "CostSensitive", "None"])
     params = root / "params.yaml"
@@ -118,7 +118,8 @@ def test_overrides_and_a_trained_ppo_policy(setup):
     root, model, params_file = setup
     params = config.load(params_file)
     scenario = load_model_dir(model, fleet=60)
-    spec = spec_from_params(params)
+    spec = spec_from_params(params, 60)
+    assert spec.dispatch_ratio == 1.0  # the fleet's own entry of a per-fleet dispatch_ratio
     train(scenario, spec, PPOConfig.from_profile("smoke", iterations=1), root / "models" / "ppo" / "fleet_60",
           seed=0, log=lambda m: None)
     out = setup[0] / "ppo"

@@ -35,6 +35,8 @@ def _install() -> None:
             return
         if mode is None and isinstance(flags, int) and flags & writes:
             return
+        if mode is None and not os.path.isabs(path) and not os.path.exists(path):
+            return  # os.open relative to a dir_fd (shutil.rmtree walking a folder it deletes), not a read
         full = os.path.abspath(path)
         if full not in seen:
             seen.add(full)

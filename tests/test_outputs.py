@@ -1,0 +1,105 @@
+"""common.outputs: a stage's outputs are replaced as one unit, and checked before anything changes."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from common.errors import UserError, stage_lock
+from common.outputs import atomic_outputs, journal_path, prepare_outputs, temp_sibling
+
+
+def _write_set(targets, texts):
+    with atomic_outputs(*targets) as tmps:
+        for tmp, text in zip(tmps, texts):
+            if text is None:
+                tmp.mkdir()
+                (tmp / "inner.txt").write_text("dir")
+            else:
+                tmp.write_text(text)
+
+
+def test_a_failed_block_leaves_the_previous_set_and_no_temp(tmp_path):
+    a, b = tmp_path / "a.json", tmp_path / "sub" / "b.csv"
+    _write_set([a, b], ["old a", "old b"])
+    with pytest.raises(RuntimeError), atomic_outputs(a, b) as (ta, tb):
+        ta.write_text("new a")
+        raise RuntimeError("the stage failed")
+    assert a.read_text() == "old a" and b.read_text() == "old b"
+    assert sorted(p.name for p in tmp_path.rglob(".*")) == []
+
+
+def test_a_directory_output_is_replaced_whole(tmp_path):
+    d = tmp_path / "tables"
+    _write_set([d], [None])
+    (d / "stale.csv").write_text("from an older run")
+    _write_set([d], [None])
+    assert sorted(p.name for p in d.iterdir()) == ["inner.txt"]
+
+
+def _killed_halfway(targets, texts, renamed: int):
+    """The files a run killed after ``renamed`` of its renames leaves: temps, a journal, some targets."""
+    pid = 999_999_999  # no such process
+    temps = [t.with_name(f".{t.stem}.tmp{pid}{t.suffix}") for t in targets]
+    for tmp, text in zip(temps, texts):
+        tmp.write_text(text)
+    journal_path(targets).write_text(json.dumps({"pairs": [[str(a), str(b)] for a, b in zip(temps, targets)]}))
+    for tmp, target in list(zip(temps, targets))[:renamed]:
+        os.replace(tmp, target)
+
+
+def test_the_next_run_completes_a_replacement_that_was_killed_between_renames(tmp_path):
+    targets = [tmp_path / "x.parquet", tmp_path / "funnel.json", tmp_path / "daily.csv"]
+    _write_set(targets, ["old x", "old f", "old d"])
+    _killed_halfway(targets, ["new x", "new f", "new d"], renamed=1)
+    assert [t.read_text() for t in targets] == ["new x", "old f", "old d"]  # the mix a kill leaves
+    prepare_outputs(*targets)
+    assert [t.read_text() for t in targets] == ["new x", "new f", "new d"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["daily.csv", "funnel.json", "x.parquet"]
+
+
+def test_temp_files_of_dead_writers_are_removed_and_live_ones_kept(tmp_path):
+    target = tmp_path / "out.csv"
+    dead = tmp_path / ".out.tmp999999999.csv"
+    dead.write_text("killed run")
+    live = temp_sibling(target)  # this process's own: alive
+    live.write_text("being written")
+    foreign = tmp_path / ".notes.txt"
+    foreign.write_text("not ours")
+    prepare_outputs(target)
+    assert not dead.exists() and live.exists() and foreign.exists()
+
+
+def test_an_unwritable_output_location_is_one_line_naming_it(tmp_path):
+    blocker = tmp_path / "results"
+    blocker.write_text("a file where the output folder should be")
+    with pytest.raises(UserError, match="results.*is a file"):
+        prepare_outputs(blocker / "evaluate" / "metrics.json")
+
+
+def test_an_unreadable_journal_is_named(tmp_path):
+    target = tmp_path / "a.csv"
+    journal_path([target]).write_text("{not json")
+    with pytest.raises(UserError, match=r"\.a\.journal"):
+        prepare_outputs(target)
+
+
+def test_the_stage_lock_refuses_a_second_holder(tmp_path):
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import time\nfrom common.errors import stage_lock\n"
+         "with stage_lock('demo'):\n    print('held', flush=True)\n    time.sleep(30)"],
+        cwd=tmp_path, stdout=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": os.getcwd()})
+    lock = tmp_path / ".stage.lock"
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(UserError, match=r"stage demo \(pid \d+\) is still running"), stage_lock("other", lock):
+            pass
+    finally:
+        holder.kill()
+        holder.wait()
+    with stage_lock("after", lock):  # the kernel released the killed holder's lock
+        pass
