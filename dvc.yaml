@@ -106,6 +106,7 @@ stages:
       - reports/__init__.py
       - reports/schema.py
       - pipeline/fit.py
+      - pipeline/holdout.py
       - data/clean/trips.parquet
       - results/clean/funnel.json
       - data/zones/zones.csv
@@ -122,6 +123,9 @@ stages:
       - results/fit/qq.csv:
           persist: true
       - results/fit/selected_zones.json:
+          cache: false
+          persist: true
+      - results/fit/holdout.json:
           cache: false
           persist: true
 
@@ -169,6 +173,7 @@ stages:
       - reports/templates/base.html.j2
       - reports/templates/fits.html.j2
       - pipeline/geo.py
+      - pipeline/holdout.py
       - paper
       - results/clean/funnel.json
       - results/clean/daily_counts.csv
@@ -178,6 +183,7 @@ stages:
       - results/fit/daily_means.csv
       - results/fit/qq.csv
       - results/fit/selected_zones.json
+      - results/fit/holdout.json
       - data/zones/zones.csv
       - data/model
     params:

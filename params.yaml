@@ -40,8 +40,9 @@ zones:
 
 fit:
   top_zones: 20
-  min_arrivals: 50                 # fewer interarrivals than this: flagged, not tested
+  min_arrivals: 50                 # fewer interarrivals than this: flagged, not tested (held out: fewer fit-day pickups)
   jitter_ties: true                # spread same-second pickups uniformly within their second
+  holdout_fit_days: 10             # held-out validation: the first 10 weekdays (two weeks) fitted, the rest predicted
 
 model:
   speed_mph: 10.0

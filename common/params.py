@@ -49,7 +49,8 @@ def format_errors(exc: ValidationError, path: Path) -> str:
             problems.append(f"missing key '{key}'")
         else:
             msg = err["msg"].removeprefix("Value error, ")
-            problems.append(f"'{key}': {msg} (got {err.get('input')!r})" if key else msg)
+            got = "" if "got" in msg else f" (got {err.get('input')!r})"  # a validator may quote it itself
+            problems.append(f"'{key}': {msg}{got}" if key else msg)
     return f"{path}: invalid parameters: " + "; ".join(problems)
 
 

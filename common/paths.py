@@ -28,6 +28,7 @@ FIT_ZONES = FIT_DIR / "zones.csv"               # per-zone rate, tests, dispersi
 FIT_DAILY = FIT_DIR / "daily_means.csv"         # per zone and weekday: arrivals, mean interarrival
 FIT_QQ = FIT_DIR / "qq.csv"                     # per zone: empirical vs exponential quantiles
 FIT_SELECTED = FIT_DIR / "selected_zones.json"  # the top zones by demand, in demand order
+FIT_HOLDOUT = FIT_DIR / "holdout.json"  # the model's prediction of held-out days (pipeline/holdout.py)
 
 MODEL_DIR = Path("data/model")                  # the calibrated demand model (format: common.demand_model)
 MODEL_ALT_DIR = Path("data/model_alt")          # the same demand on the other model.distance reading

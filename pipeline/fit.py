@@ -26,6 +26,10 @@ either way. Rates are count-based and unaffected.
 Zones with fewer than ``fit.min_arrivals`` interarrivals are flagged
 ``too_few_arrivals`` and get no test. The top ``fit.top_zones`` zones by weekday
 pickups are selected for the demand model.
+
+The stage also validates the count model on held-out days (:mod:`pipeline.holdout`,
+``results/fit/holdout.json``): fitted on the first ``fit.holdout_fit_days`` weekdays,
+scored on the rest. It reads the same trips and changes none of the outputs above.
 """
 
 from __future__ import annotations
@@ -43,6 +47,7 @@ import config as params_mod
 from common import paths
 from common.errors import UserError, run_main
 from common.io import atomic_outputs, read_json, write_json
+from pipeline.holdout import HOLDOUT, holdout
 from pipeline.schema import FitParams
 
 QQ_POOLED_POINTS = 400
@@ -214,13 +219,21 @@ def main() -> None:
     trips = pl.read_parquet(paths.CLEAN_TRIPS)
     zones = pl.read_csv(paths.ZONES_TABLE)
     zone_table, daily, qq, selection = fit_zones(trips, zones, params.fit, params.seed, funnel["window"])
-    with atomic_outputs(paths.FIT_ZONES, paths.FIT_DAILY, paths.FIT_QQ, paths.FIT_SELECTED) as (tz, td, tq, ts):
+    held = holdout(trips, zone_table["LocationID"].to_list(), [dt.date.fromisoformat(d) for d in selection["days"]],
+                   funnel["window"], params.fit.holdout_fit_days, params.fit.min_arrivals, params.seed)
+    outputs = (paths.FIT_ZONES, paths.FIT_DAILY, paths.FIT_QQ, paths.FIT_SELECTED, HOLDOUT)
+    with atomic_outputs(*outputs) as (tz, td, tq, ts, th):
         zone_table.write_csv(tz, float_precision=6)
         daily.write_csv(td, float_precision=4)
         qq.write_csv(tq)
         write_json(ts, selection)
+        write_json(th, held)
     ok = zone_table.filter(pl.col("flag") == "ok").height
     print(f"fitted {ok} zones ({zone_table.height - ok} flagged); selected {selection['zones']}", file=sys.stderr)
+    o = held["overall"]
+    cov = "n/a" if o["coverage_90"] is None else f"{o['coverage_90']:.3f}"
+    print(f"held out {o['days_held_out']} of {o['days_fit'] + o['days_held_out']} days: 90% Poisson coverage {cov} "
+          f"over {o['zones_assessed']} zones; verdicts {o['verdicts']}", file=sys.stderr)
 
 
 if __name__ == "__main__":

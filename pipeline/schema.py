@@ -140,6 +140,8 @@ class FitParams(Section):
     top_zones: Annotated[int, Field(ge=2, le=263)] = 20
     min_arrivals: Annotated[int, Field(ge=5)] = 50
     jitter_ties: bool = True
+    # pipeline/holdout.py: the first this many selected weekdays are fitted, the rest held out
+    holdout_fit_days: Annotated[int, Field(ge=2, le=366)] = 10
 
 
 # -------------------------------------------------------------------------- model

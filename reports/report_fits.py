@@ -14,12 +14,17 @@ from pathlib import Path
 
 import numpy as np
 import polars as pl
+from matplotlib.patches import Patch
+from scipy import stats
 
 import config as params_mod
 from common import demand_model, paths
 from common.errors import run_main
 from common.io import atomic_outputs, read_json
 from pipeline.geo import distance_matrix_miles, paper_distance_miles
+from pipeline.holdout import (
+    HOLDOUT, NB_BETTER, NB_NO_BETTER, POISSON_HOLDS, POISSON_MISSES, TOO_FEW, TOO_FEW_DAYS, VERDICTS,
+)
 from reports.figures import OURS_COLOR, PAPER_COLOR, new_figure, png_data_uri, svg_text
 from reports.html import inline_svg, render
 
@@ -29,6 +34,10 @@ TEST_DTYPES = dict.fromkeys(("ks_stat", "ks_pvalue", "ad_stat", "ad_crit_5pct", 
 # fit's QQ table; explicit, so that a header-only table (a month too small for QQ plots) reads the same.
 QQ_DTYPES = {"LocationID": pl.Int64, "date": pl.String, "p": pl.Float64, "exponential_s": pl.Float64,
              "empirical_s": pl.Float64}
+VERDICT_COLORS = {
+    POISSON_HOLDS: "#3a9a5b", POISSON_MISSES: "#c8453a", NB_BETTER: "#e0a030", NB_NO_BETTER: "#8e5ea2",
+    TOO_FEW: "#c9c9c9", TOO_FEW_DAYS: "#e4e4e4",
+}
 FUNNEL_LABELS = {
     "raw": "all trips of the month",
     "window": "pickup in the time window",
@@ -179,6 +188,54 @@ def daily_means_figure(daily: pl.DataFrame, zones: list[int]) -> str:
     return svg_text(fig)
 
 
+def holdout_figure(doc: dict, ranked: list[int]) -> str:
+    """Held-out validation per zone (demand order): coverage of the 90% intervals, dispersion; colour: verdict."""
+    zones = [doc["zones"][str(z)] for z in ranked if str(z) in doc["zones"]]
+    ids = [z for z in ranked if str(z) in doc["zones"]]
+    o = doc["overall"]
+    x = np.arange(len(zones))
+    colors = [VERDICT_COLORS[z["verdict"]] for z in zones]
+    fig, (top, bottom) = new_figure(figsize=(10, 4.6), nrows=2, sharex=True, height_ratios=[1.25, 1])
+    cov = [np.nan if z["coverage_90"] is None else z["coverage_90"] for z in zones]
+    top.bar(x, cov, width=0.8, color=colors)
+    nb = [(k, z["nb"]["coverage_90"]) for k, z in enumerate(zones) if z["nb"]]
+    if nb:
+        top.scatter([k for k, _ in nb], [c for _, c in nb], marker="D", s=10, facecolor="white", edgecolor="black",
+                    linewidth=0.6, zorder=3, label="negative binomial's interval")
+    top.axhline(0.9, color=PAPER_COLOR, lw=0.8, ls="--", label="nominal 90%")
+    if o["coverage_90"] is not None:
+        ci = o["coverage_90_ci"] if o["coverage_90_ci"]["low"] is not None else o["coverage_90_ci_zone_days"]
+        top.axhspan(ci["low"], ci["high"], color=OURS_COLOR, alpha=0.15, lw=0)
+        top.axhline(o["coverage_90"], color=OURS_COLOR, lw=1.0,
+                    label=f"all assessed zones: {o['coverage_90']:.2f} [{ci['low']:.2f}, {ci['high']:.2f}]")
+    top.set_ylim(0, 1.08)
+    top.set_ylabel(f"held-out coverage\n({o['days_held_out']} days)")
+    disp = [np.nan if z["dispersion"] is None else max(z["dispersion"], 1e-2) for z in zones]
+    bottom.bar(x, disp, width=0.8, color=colors)
+    bottom.set_yscale("log")
+    low, high = np.nanmin(disp + [1.0]), np.nanmax(disp + [1.0])
+    ticks = [t for t in (0.25, 0.5, 1, 2, 4, 8, 16, 32) if low / 2 <= t <= high * 2]
+    bottom.set_yticks(ticks, [f"{t:g}" for t in ticks])
+    bottom.minorticks_off()
+    bottom.axhline(1.0, color=PAPER_COLOR, lw=0.8)
+    k = o["days_fit"]
+    if k >= 2:
+        crit = float(stats.chi2.ppf(0.95, k - 1) / (k - 1))
+        bottom.axhline(crit, color=PAPER_COLOR, lw=0.8, ls="--")
+        bottom.annotate(f"5% critical\nvalue {crit:.2f}", (1.0, crit), xycoords=("axes fraction", "data"),
+                        xytext=(3, 0), textcoords="offset points", fontsize=6, ha="left", va="center",
+                        color="#555555")
+    bottom.set_ylabel(f"dispersion index\n({k} fit days)")
+    bottom.set_xticks(x, [str(i) for i in ids], rotation=90, fontsize=5)
+    bottom.set_xlabel("zone, by weekday pickups (most on the left)")
+    bottom.set_xlim(-0.7, len(zones) - 0.3)
+    counts = o["verdicts"]
+    handles = [Patch(color=VERDICT_COLORS[v], label=f"{v} ({counts[v]})") for v in VERDICTS if counts.get(v)]
+    fig.legend(handles=handles + top.get_legend_handles_labels()[0], frameon=False, fontsize=6.5,
+               loc="lower center", ncols=3, bbox_to_anchor=(0.5, 0.88))
+    return svg_text(fig)
+
+
 def heatmap(matrix: np.ndarray, ids: list[int], title: str, unit: str, cmap: str = "viridis") -> str:
     fig, ax = new_figure(figsize=(4.6, 4))
     m = np.where(np.isfinite(matrix), matrix, np.nan)
@@ -246,6 +303,40 @@ def distance_comparison(zones: pl.DataFrame, used: str) -> dict | None:
     return out
 
 
+def holdout_context(fit_zones: pl.DataFrame) -> dict:
+    """The held-out validation (results/fit/holdout.json): figure, table rows, and the numbers the text quotes."""
+    doc = read_json(HOLDOUT)
+    o = doc["overall"]
+    ranked = fit_zones.sort("rank")
+    names = dict(zip(ranked["LocationID"].to_list(), ranked["zone"].to_list()))
+    rows = [{"LocationID": z, "zone": names.get(z, ""), **doc["zones"][str(z)]}
+            for z in ranked["LocationID"].to_list() if str(z) in doc["zones"]]
+    assessed = [r for r in rows if r["verdict"] not in (TOO_FEW, TOO_FEW_DAYS)]
+    over = [r for r in assessed if r["nb"]]
+    ci = o["coverage_90_ci"] or {}
+    band = (ci.get("low"), ci.get("high")) if ci.get("low") is not None else (None, None)
+    if o["coverage_90"] is None or band[0] is None:
+        judged = None
+    elif band[1] < o["interval_content"]:
+        judged = "narrow"
+    elif band[0] > o["interval_content"]:
+        judged = "wide"
+    else:
+        judged = "consistent"
+    n_days = o["days_fit"] + o["days_held_out"]
+    per_zone_day = (o["pickups_fit"] + o["pickups_held_out"]) / max(1, o["zones"] * n_days)
+    means = sorted(r["mean_per_day"] for r in rows)
+    return {
+        "doc": doc, "o": o, "rows": rows, "verdict_colors": VERDICT_COLORS, "judged": judged,
+        "figure": inline_svg(holdout_figure(doc, ranked["LocationID"].to_list())),
+        "n_overdispersed": len(over), "n_assessed": len(assessed),
+        "median_dispersion": float(np.median([r["dispersion"] for r in assessed])) if assessed else None,
+        "per_zone_day": per_zone_day, "median_mean": means[len(means) // 2] if means else 0.0,
+        "median_interval": rows[len(rows) // 2]["interval_90"] if rows else [0, 0],
+        "lowest_day": min(o["by_day"], key=lambda d: d["pickups"] / d["predicted"]) if o["by_day"] else None,
+    }
+
+
 def build_context(p) -> dict:
     funnel = read_json(paths.FUNNEL)
     daily = pl.read_csv(paths.DAILY_COUNTS, try_parse_dates=True)
@@ -300,6 +391,7 @@ def build_context(p) -> dict:
             heatmap(dm.travel_time / 60, ids, f"travel time t_ij ({model['travel_time']})", "minutes", "cividis"),
         ],
         "dist_cmp": dist_cmp,
+        "holdout": holdout_context(fit_zones),  # last: a new figure, after every figure made before it
         "footer": f"Generated by reports.report_fits from {model.get('source')} data, month {model.get('month')}.",
     }
 

@@ -41,6 +41,7 @@ DATA_OUTPUTS = [
     "data/clean/trips.parquet", "results/clean/funnel.json", "results/clean/daily_counts.csv",
     "data/zones/zones.csv", "results/zones/summary.json", "results/zones/shapes.geojson",
     "results/fit/zones.csv", "results/fit/daily_means.csv", "results/fit/qq.csv", "results/fit/selected_zones.json",
+    "results/fit/holdout.json",
     "data/model/arrival_rate_per_s.csv", "data/model/mean_interarrival_s.csv", "data/model/mean_trip_time_s.csv",
     "data/model/distance_miles.csv", "data/model/travel_time_s.csv", "data/model/zones.csv", "data/model/model.json",
     "reports/fits.html",
