@@ -264,7 +264,11 @@ def train(
     ckpt_path, policy_path = out_dir / "checkpoint.pt", out_dir / "policy.pt"
     if ckpt_path.exists():
         ckpt = load_checkpoint(ckpt_path)
-        if ckpt.get("digest") == digest:
+        if ckpt.get("digest") == digest and "history" not in json.loads(ckpt["state"]):
+            # Written before checkpoints held the training log: resuming would leave a log without
+            # the iterations before it, so the run is redone (same settings, same weights).
+            log(f"{ckpt_path} holds no training log: starting afresh")
+        elif ckpt.get("digest") == digest:
             agent.load_state_dict(ckpt["agent"])
             opt.load_state_dict(ckpt["optimizer"])
             gen.set_state(ckpt["generator"])

@@ -134,6 +134,41 @@ def test_training_is_deterministic_and_resumes_exactly(tmp_path, scenario):
     assert any("other settings" in m for m in logs)
 
 
+class RecordingLive:
+    """The two DVCLive calls train() makes, recorded."""
+
+    def __init__(self):
+        self.rows, self.current = [], {}
+
+    def log_metric(self, name, value):
+        self.current[name] = value
+
+    def next_step(self):
+        self.rows.append(self.current)
+        self.current = {}
+
+
+def test_a_checkpoint_without_the_training_log_is_redone_not_resumed(tmp_path, scenario):
+    """A resumed run rewrites its log from the checkpoint: one that lacks it must not yield a log of nothing."""
+    from sim.agent import load_checkpoint, save_checkpoint
+
+    first = RecordingLive()
+    train(scenario, SPEC, SMOKE, tmp_path, seed=0, log=lambda m: None, live=first)
+    assert len(first.rows) == SMOKE.iterations
+    ckpt = load_checkpoint(tmp_path / "checkpoint.pt")
+    state = json.loads(ckpt["state"])
+    del state["history"]  # as checkpoints written before the log was kept in them
+    save_checkpoint(tmp_path / "checkpoint.pt", {**ckpt, "state": json.dumps(state)})
+    logs, again = [], RecordingLive()
+    train(scenario, SPEC, SMOKE, tmp_path, seed=0, log=logs.append, live=again)
+    assert any("holds no training log: starting afresh" in m for m in logs)
+    strip = [{k: v for k, v in r.items() if k not in ("decisions_per_s", "elapsed_s")} for r in again.rows]
+    assert strip == [{k: v for k, v in r.items() if k not in ("decisions_per_s", "elapsed_s")} for r in first.rows]
+    logs, resumed = [], RecordingLive()  # and a complete checkpoint that holds its log is resumed, log and all
+    train(scenario, SPEC, SMOKE, tmp_path, seed=0, log=logs.append, live=resumed)
+    assert any("resuming" in m for m in logs) and resumed.rows == again.rows
+
+
 @pytest.mark.slow
 def test_train_stage_resumes_after_sigkill(tmp_path, scenario):
     """Kill ``python -m sim.train`` with SIGKILL after its first checkpoint; the rerun resumes and ends as if uninterrupted."""
