@@ -213,6 +213,8 @@ stages:
       - sim/core.py
       - sim/runner.py
       - sim/scenario.py
+      - sim/fluid.py
+      - sim/fleets.py
       - sim/policies/__init__.py
       - sim/policies/base.py
       - sim/policies/kernels.py
@@ -267,6 +269,8 @@ stages:
       - sim/core.py
       - sim/runner.py
       - sim/scenario.py
+      - sim/fluid.py
+      - sim/fleets.py
       - sim/policies
       - paper/results_fleet_1000.csv
       - paper/results_fleet_600.csv
@@ -317,6 +321,8 @@ stages:
       - sim/core.py
       - sim/runner.py
       - sim/scenario.py
+      - sim/fluid.py
+      - sim/fleets.py
       - sim/policies
       - data/model
     params:
@@ -376,6 +382,7 @@ stages:
       - sim/core.py
       - sim/runner.py
       - sim/scenario.py
+      - sim/fleets.py
       - sim/policies
       - paper/results_fleet_1000.csv
       - paper/results_fleet_600.csv

@@ -72,7 +72,7 @@ reward:                            # units of the PPO reward -sum p - alpha * EV
 eval:
   episodes: 10                     # test episodes per policy and fleet (seeds eval.seed, episode 0..N-1)
   seed: 0
-  fleets: [1000, 600]
+  fleets: [1000, 600]              # vehicles, or "<f>x": f times the fluid bound, rounded up (sim/fleets.py)
   policies: [PPO, MaxWeight, BackPressure, Proportional, CostSensitive, None]
 
 ppo:

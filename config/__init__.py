@@ -53,10 +53,11 @@ class Params(Section):
             )
         if isinstance(self.sim.dispatch_ratio, dict):
             # The fleets PPO is trained for: eval.fleets when PPO is evaluated, and the sweep's fleet.
-            trained = sorted({*(self.eval.fleets if "PPO" in self.eval.policies else []), self.ppo.sweep.fleet})
+            trained = list(dict.fromkeys([*(self.eval.fleets if "PPO" in self.eval.policies else []),
+                                          self.ppo.sweep.fleet]))
             if missing := [m for m in trained if m not in self.sim.dispatch_ratio]:
                 raise ValueError(f"sim.dispatch_ratio has no ratio for fleet {', '.join(map(str, missing))} "
-                                 f"(PPO is trained for fleets {trained})")
+                                 f"(PPO is trained for fleets {', '.join(map(str, trained))})")
         return self
 
 

@@ -319,6 +319,7 @@ def build_context(params) -> dict:
     if sweep:
         sweep_fleet = int(sweep["fleet"])
         sweep_for_fleet = {f"PPO({float(a):g})": m for a, m in sweep["alphas"].items()}
+    size_of = {m: spec for spec, m in met.get("settings", {}).get("fleet_sizes", {}).items()}
     fleets = []
     for key, fm in met["fleets"].items():
         fleet = int(key)
@@ -327,6 +328,7 @@ def build_context(params) -> dict:
             if (Path("models/ppo") / f"fleet_{fleet}" / "summary.json").exists() else None
         fleets.append({
             "fleet": fleet,
+            "size": size_of.get(fleet),  # "1.25x" when eval.fleets gave it relative to the fluid bound
             "rows": table(fm, paper_rows(fleet), params.alpha, sweep if sweep_fleet == fleet else None),
             "verdict": verdict(fm, episodes, fleet),
             "ppo": fm.get("PPO"), "mw": fm.get("MaxWeight"),

@@ -69,6 +69,7 @@ from common import demand_model
 from common.errors import run_main
 from common.io import atomic_outputs, dumps_json, prepare_outputs
 from common.paths import MODEL_DIR, MODELS_DIR, PAPER_DIR
+from sim import fleets as fleets_mod
 from sim.arrivals import episode_seed_sequence, paper_episode, sample_episode
 from sim.core import EpisodeResult
 from sim.policies import Policy, PolicyConfig
@@ -390,7 +391,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--params", type=Path, default=params_mod.PARAMS_FILE)
     ap.add_argument("--model-dir", type=Path, default=MODEL_DIR, help=f"demand model directory (default {MODEL_DIR})")
     ap.add_argument("--out", type=Path, default=OUT_DIR)
-    ap.add_argument("--fleets", type=int, nargs="+", help="override eval.fleets")
+    ap.add_argument("--fleets", type=fleets_mod.arg, nargs="+", help="override eval.fleets (vehicles, or e.g. 1.25x)")
     ap.add_argument("--episodes", type=int, help="override eval.episodes")
     ap.add_argument("--seed", type=int, help="override eval.seed")
     ap.add_argument("--policies", nargs="+", help="override eval.policies")
@@ -413,10 +414,12 @@ def main(argv: list[str] | None = None) -> None:
     config = PolicyConfig.from_params(sp, args.models_dir)
     factories = policy_factories(list(ev.policies), config)
     scenario = load_model_dir(args.model_dir)
+    sizes = fleets_mod.resolve(list(ev.fleets), scenario)
+    fleets = list(sizes.values())
     alt_model = demand_model.read(args.alt_model_dir) if args.alt_model_dir is not None else None
     prepare_outputs(*output_paths(args.out))  # before minutes of episodes, not after
     t0 = time.perf_counter()
-    runs = evaluate(scenario, list(ev.fleets), factories, ev.episodes, ev.seed, sp.horizon_s,
+    runs = evaluate(scenario, fleets, factories, ev.episodes, ev.seed, sp.horizon_s,
                     sp.rebalance_interval, sp.obs_due_intervals, clip=sp.invalid_action == "clip")
     settings = {
         "scenario": str(args.model_dir),
@@ -425,17 +428,19 @@ def main(argv: list[str] | None = None) -> None:
         "rebalance_interval": sp.rebalance_interval, "neighbors": sp.neighbors, "alpha": prm.alpha,
         "baseline": BASELINE,
     }
+    if any(fleets_mod.factor(f) is not None for f in ev.fleets):  # which absolute fleet each size became
+        settings["fleet_sizes"] = {str(spec): m for spec, m in sizes.items()}
     other = None
     if alt_model is not None:
         alt = Scenario.from_model(alt_model, source=str(args.alt_model_dir))
         bench = {name: f for name, f in factories.items() if name in BENCHMARKS}
-        alt_runs = evaluate(alt, list(ev.fleets), bench, ev.episodes, ev.seed, sp.horizon_s, sp.rebalance_interval,
+        alt_runs = evaluate(alt, fleets, bench, ev.episodes, ev.seed, sp.horizon_s, sp.rebalance_interval,
                             sp.obs_due_intervals, clip=sp.invalid_action == "clip")
         other = {"scenario": str(args.alt_model_dir), "distance": alt_model.info.get("distance"),
                  "fleets": metrics(alt_runs, {})["fleets"]}
     readings = None
     if "BackPressure" in ev.policies:
-        readings = backpressure_readings(scenario, list(ev.fleets), config, sp.horizon_s, sp.rebalance_interval)
+        readings = backpressure_readings(scenario, fleets, config, sp.horizon_s, sp.rebalance_interval)
     write_outputs(args.out, runs, scenario, settings, prm.alpha, sp.rebalance_interval, other, readings)
     print(f"wrote {args.out}/metrics.json and tables in {time.perf_counter() - t0:.1f} s")
 

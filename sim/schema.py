@@ -14,6 +14,8 @@ from common.params import NonNegFloat, PosFloat, PosInt, Section
 
 
 Ratio = Annotated[float, Field(gt=0, le=1)]
+# A fleet size: vehicles, or "<f>x", f times the fluid bound of the demand model (sim/fleets.py).
+Fleet = Annotated[int, Field(ge=1)] | Annotated[str, Field(pattern=r"^\d+(\.\d+)?x$")]
 
 
 # ---------------------------------------------------------------------------- sim
@@ -25,7 +27,7 @@ class SimParams(Section):
     neighbors: Annotated[int, Field(ge=1)] | Literal["all"] = "all"
     # dpr of the RL action: the share of a node's idle vehicles one action sends; one number for every
     # fleet, or one per fleet size (the paper calls it tunable and gives no value; see sim/env.py).
-    dispatch_ratio: Ratio | dict[PosInt, Ratio] = 0.5
+    dispatch_ratio: Ratio | dict[Fleet, Ratio] = 0.5
     obs_due_intervals: Annotated[int, Field(ge=1, le=50)] = 3  # K, look-ahead of the observation
     # BackPressure's readings (sim/policies/backpressure.py; defaults: the closest to the paper's Tables 1-2)
     backpressure_scale_miles: PosFloat = 0.25   # beta (miles) of the score function f
@@ -37,9 +39,15 @@ class SimParams(Section):
     costsensitive_lookahead_intervals: Annotated[int, Field(ge=0, le=50)] = 1  # H: v_i = idle + due within H
     invalid_action: Literal["raise", "clip"] = "raise"  # a decision breaking sum_j y_ij <= v_i
 
-    def dispatch_ratio_for(self, fleet: int) -> float:
-        """dpr for a fleet of ``fleet`` vehicles (a fleet missing from a mapping is a UserError)."""
+    def dispatch_ratio_for(self, fleet: int, spec: int | str | None = None) -> float:
+        """dpr for a fleet of ``fleet`` vehicles, given as ``spec`` (e.g. "1.25x"; default: the number).
+
+        A mapping is looked up by the size as written in ``eval.fleets``, then by the number of
+        vehicles; a fleet missing from it is a UserError.
+        """
         if isinstance(self.dispatch_ratio, dict):
+            if spec is not None and spec in self.dispatch_ratio:
+                return float(self.dispatch_ratio[spec])
             if fleet not in self.dispatch_ratio:
                 from common.errors import UserError
 
@@ -71,7 +79,7 @@ class RewardParams(Section):
 class EvalParams(Section):
     episodes: Annotated[int, Field(ge=1, le=10_000)] = 10
     seed: Annotated[int, Field(ge=0)] = 0
-    fleets: list[Annotated[int, Field(ge=1)]] = [1000, 600]
+    fleets: list[Fleet] = [1000, 600]  # vehicles, or "<f>x": f times the fluid bound (sim/fleets.py)
     # Names are checked against the policy registry by the stages that run them (sim.policies.check_names).
     policies: list[str] = [
         "MaxWeight", "BackPressure", "Proportional", "CostSensitive", "None"]

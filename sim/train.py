@@ -422,10 +422,10 @@ def resolve_config(ppo, iterations: int | None = None) -> PPOConfig:
     return PPOConfig.from_profile(ppo.profile, **overrides)
 
 
-def spec_from_params(params, fleet: int, alpha: float | None = None) -> EnvSpec:
+def spec_from_params(params, fleet: int, alpha: float | None = None, fleet_spec: int | str | None = None) -> EnvSpec:
     s = params.sim
     return EnvSpec(alpha=params.alpha if alpha is None else alpha, neighbors=s.neighbors,
-                   dispatch_ratio=s.dispatch_ratio_for(fleet), rebalance_interval=s.rebalance_interval,
+                   dispatch_ratio=s.dispatch_ratio_for(fleet, fleet_spec), rebalance_interval=s.rebalance_interval,
                    horizon_s=s.horizon_s, obs_due_intervals=s.obs_due_intervals,
                    evmt_unit=params.reward.evmt_unit, queue_weights=params.reward.queue_weights)
 
@@ -439,7 +439,7 @@ def _job_setup(job: dict):
     params = params_mod.load(job["params_file"])
     config = resolve_config(params.ppo, job.get("iterations"))
     scenario = load_model_dir(job["model_dir"], fleet=job["fleet"])
-    spec = spec_from_params(params, job["fleet"], job["alpha"])
+    spec = spec_from_params(params, job["fleet"], job["alpha"], job.get("fleet_spec"))
     # Builds the observation, action and neighbour tables: a k beyond this model's zones fails here.
     Encoding(scenario, spec.alpha, spec.neighbors, spec.dispatch_ratio, spec.obs_due_intervals,
              spec.rebalance_interval, spec.evmt_unit, spec.queue_weights)
@@ -508,20 +508,24 @@ def run_jobs(jobs: list[dict], workers: int) -> list[dict]:
 def main(argv: list[str] | None = None) -> None:
     import config as params_mod
     from common.paths import MODEL_DIR
+    from sim import fleets as fleets_mod
+    from sim.scenario import load_model_dir
 
     ap = argparse.ArgumentParser(description="Train PPO rebalancing policies (the DVC stage `train`).")
     ap.add_argument("--params", default="params.yaml")
     ap.add_argument("--model-dir", type=Path, default=MODEL_DIR)
     ap.add_argument("--out", type=Path, default=Path("models/ppo"))
     ap.add_argument("--live-dir", type=Path, default=Path("dvclive/train"))
-    ap.add_argument("--fleets", type=int, nargs="*", default=None, help="default: eval.fleets")
+    ap.add_argument("--fleets", type=fleets_mod.arg, nargs="*", default=None,
+                    help="default: eval.fleets (vehicles, or e.g. 1.25x: times the fluid bound)")
     ap.add_argument("--alpha", type=float, default=None, help="default: the top-level alpha")
     args = ap.parse_args(argv)
     params = params_mod.load(args.params)
-    fleets = args.fleets or params.eval.fleets
+    sizes = fleets_mod.resolve(list(args.fleets or params.eval.fleets), load_model_dir(args.model_dir))
     alpha = params.alpha if args.alpha is None else args.alpha
-    jobs = [{"params_file": args.params, "model_dir": str(args.model_dir), "fleet": m, "alpha": alpha,
-             "out": str(args.out / f"fleet_{m}"), "live_dir": str(args.live_dir / f"fleet_{m}")} for m in fleets]
+    jobs = [{"params_file": args.params, "model_dir": str(args.model_dir), "fleet": m, "fleet_spec": spec,
+             "alpha": alpha, "out": str(args.out / f"fleet_{m}"), "live_dir": str(args.live_dir / f"fleet_{m}")}
+            for spec, m in sizes.items()]
     summaries = run_jobs(jobs, params.ppo.workers)
     for s in summaries:
         st = s["state"]

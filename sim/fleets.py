@@ -1,0 +1,51 @@
+"""Fleet sizes given as vehicles or relative to the fluid bound (``eval.fleets: [1000, "1.25x"]``).
+
+A relative size ``"<f>x"`` means f times the fluid bound of the demand model
+(:attr:`sim.fluid.FluidBounds.min_fleet`, the vehicles busy on average at the
+fluid optimum), rounded up to whole vehicles: the natural unit when the network
+changes (20 zones need about 530 vehicles, the whole of Manhattan several
+thousand). The stages resolve the sizes once, from the model they run on, and
+everything after (model folders ``fleet_<m>``, metrics keys) uses the absolute
+numbers; ``evaluate`` records which size each one came from.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+from common.errors import UserError
+
+RELATIVE = re.compile(r"^(?P<factor>\d+(?:\.\d+)?)x$")
+
+
+def arg(text: str) -> int | str:
+    """A ``--fleets`` entry on a command line: a number of vehicles, or a relative size ("1.25x")."""
+    return int(text) if text.isdigit() else text
+
+
+def factor(spec: int | str) -> float | None:
+    """The factor of a relative size (``"1.25x"`` -> 1.25), None for a number of vehicles."""
+    if isinstance(spec, str) and (m := RELATIVE.match(spec)):
+        return float(m["factor"])
+    return None
+
+
+def resolve(specs: list[int | str], scenario) -> dict[int | str, int]:
+    """{spec: vehicles} for the sizes in ``specs``, relative ones from ``scenario``'s fluid bound."""
+    bound = None
+    out: dict[int | str, int] = {}
+    for spec in specs:
+        f = factor(spec)
+        if f is None:
+            out[spec] = int(spec)
+            continue
+        if bound is None:
+            from sim.fluid import fluid_bounds
+
+            bound = fluid_bounds(scenario.lam, scenario.tt, scenario.dist).min_fleet
+        out[spec] = max(1, math.ceil(f * bound - 1e-9))  # 1e-9: 1.0x of a whole bound stays that bound
+    values = list(out.values())
+    if len(set(values)) != len(values):
+        raise UserError(f"eval.fleets: {list(specs)} give the same fleet twice ({values} vehicles)")
+    return out
