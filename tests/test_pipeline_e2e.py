@@ -228,3 +228,16 @@ def test_alpha_experiment_reruns_only_what_depends_on_alpha(full):
         for key in ("PPO.avg_wait_min", "PPO.evmt_miles", "MaxWeight.avg_wait_min"):
             float(exp[0][f"{fleet}.{key}"])  # a number, recorded with the experiment
     assert exp[0]["alpha"] == "100"
+
+
+def test_a_fleet_relative_to_the_fluid_bound_runs_through_train_and_evaluate(full):
+    out = dvc("exp", "run", "-S", 'eval.fleets=["1.25x"]', "-S", "sim.dispatch_ratio=0.5", cwd=full).stdout
+    ran = {line.split("'")[1] for line in out.splitlines() if line.startswith("Running stage")}
+    assert {"train", "evaluate", "report_results"} <= ran, out
+    met = json.loads((full / "results/evaluate/metrics.json").read_text())
+    (size,) = met["settings"]["fleet_sizes"].values()
+    assert list(met["fleets"]) == [str(size)]
+    assert (full / f"models/ppo/fleet_{size}/policy.pt").exists()
+    # 1.25 times a bound of about 530 vehicles (the paper's demand and distances), rounded up.
+    assert 620 <= size <= 700, size
+    assert "Given as <code>1.25x</code>" in (full / "reports/results.html").read_text()
