@@ -21,7 +21,7 @@ validation_episodes: 4
 validation_seed: 10000
 alpha: 10.0
 neighbors: all
-dispatch_ratio: 0.5
+dispatch_ratio: 1.0
 rebalance_interval: 100
 horizon_s: 36000
 obs_due_intervals: 3
