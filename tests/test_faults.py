@@ -28,7 +28,7 @@ import pytest
 import yaml
 
 from common.io import sha256_file
-from tests.workspace import dvc, env, make_workspace, run
+from tests.workspace import dvc, env, make_workspace, run, set_dotted
 
 pytestmark = pytest.mark.slow
 
@@ -83,11 +83,7 @@ def setting(dotted: str, value):
     """An edit of params.yaml that sets one key (through YAML: the workspace's file is a YAML dump)."""
     def edit(text: str) -> str:
         params = yaml.safe_load(text)
-        *parents, last = dotted.split(".")
-        node = params
-        for key in parents:
-            node = node[key]
-        node[last] = value
+        set_dotted(params, dotted, value)
         return yaml.safe_dump(params, sort_keys=False)
     return edit
 

@@ -27,6 +27,15 @@ def project_files() -> list[str]:
     return [f for f in out.split("\0") if f and (REPO / f).is_file()]
 
 
+def set_dotted(params: dict, dotted: str, value) -> None:
+    """Set ``params["a"]["b"] = value`` for ``dotted`` = "a.b"."""
+    node = params
+    *parents, last = dotted.split(".")
+    for key in parents:
+        node = node[key]
+    node[last] = value
+
+
 def make_workspace(dest: Path, params_changes: dict | None = None) -> Path:
     """Copy the project into ``dest``, make it a git repo, apply ``params_changes`` (dotted keys)."""
     for rel in project_files():
@@ -36,11 +45,7 @@ def make_workspace(dest: Path, params_changes: dict | None = None) -> Path:
     if params_changes:
         params = yaml.safe_load((dest / "params.yaml").read_text())
         for dotted, value in params_changes.items():
-            node = params
-            *parents, last = dotted.split(".")
-            for key in parents:
-                node = node[key]
-            node[last] = value
+            set_dotted(params, dotted, value)
         (dest / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     git = ["git", "-c", "user.name=test", "-c", "user.email=test@example.org"]
     subprocess.run(git + ["init", "-q"], cwd=dest, check=True)
