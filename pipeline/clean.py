@@ -148,7 +148,10 @@ def run(p: CleanParams, borough: str, trips_path, lookup_path, year: int, month:
     # One streaming pass over the month keeps only the window's rows (about 4%: the
     # reader decodes the other columns for those rows only); the rest is in memory.
     try:
-        raw, window = pl.collect_all([lf.select(pl.len()), lf.filter(masks["window"])], engine="streaming")
+        # Without common-subplan elimination: it would cache the shared scan-and-rename whole, every
+        # row of the month in memory (770 MiB peak on the sample month instead of 160; benchmarks/).
+        raw, window = pl.collect_all([lf.select(pl.len()), lf.filter(masks["window"])], engine="streaming",
+                                     optimizations=pl.QueryOptFlags(comm_subplan_elim=False))
     except pl.exceptions.PolarsError as exc:
         raise UserError(f"{trips_label}: could not be read: {exc}") from None
     lf = window.lazy()
