@@ -27,9 +27,9 @@ The defaults: 0.5 at 1,000 vehicles lets a node spread its surplus over
 successive decisions and keep vehicles for its own next passengers; at 600
 vehicles few nodes hold more than one or two idle vehicles, floor(0.5 v)
 moves none of a lone one, and 1.0 learns far faster (on the paper's demand,
-validation waits after 150 iterations: 9.8 min with 0.5, 3.9 min with 1.0,
+validation waits after 150 iterations: 9.8 min with 0.5, 3.2 min with 1.0,
 MaxWeight 4.4; at 1,000 vehicles after 275 iterations 1.0 still waited
-1.3 min where 0.5 was at 0.4). For scale, a naive "send towards the longest neighbouring queue"
+1.3 min where 0.5 was at 0.35). For scale, a naive "send towards the longest neighbouring queue"
 rule through this action space gives, on the paper-like test scenario (tests/scenarios.py), an average
 wait of 0.14 / 0.38 / 1.12 min at fleet 1000 and 12.6 / 5.0 / 2.6 min at 600
 for dpr 0.25 / 0.5 / 1 (MaxWeight: 0.26 and 1.9 min).
