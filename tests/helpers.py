@@ -21,3 +21,15 @@ requires_real = pytest.mark.skipif(
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 requires_chromium = pytest.mark.skipif(CHROMIUM is None, reason="headless Chromium not installed (apt install chromium)")
+
+
+def stage_error(main, capsys) -> str:
+    """Run a stage's ``main`` as its command does (``run_main``); return its one-line error (exit status 2)."""
+    from common.errors import run_main
+
+    with pytest.raises(SystemExit) as ei:
+        run_main(main)
+    assert ei.value.code == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    return err

@@ -75,3 +75,12 @@ def paper_like_scenario(fleet: int = 1000, speed_mph: float = 10.0, expected_arr
         zone_ids=tuple(ids), names=tuple(f"zone {i}" for i in ids), lam=lam, tt=tt, dist=dist,
         speed_mph=float(speed_mph), fleet=int(fleet), source="paper-like",
     )
+
+
+def draw_post_matching(draw, st, n: int, v_max: int, p_max: int) -> tuple[np.ndarray, np.ndarray]:
+    """(idle vehicles v, waiting passengers p) of n nodes after matching, drawn with hypothesis:
+    a node has waiting passengers or idle vehicles, not both."""
+    v = np.array(draw(st.lists(st.integers(0, v_max), min_size=n, max_size=n)), np.int64)
+    p = np.array(draw(st.lists(st.integers(0, p_max), min_size=n, max_size=n)), np.int64)
+    p[v > 0] = 0
+    return v, p

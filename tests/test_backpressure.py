@@ -20,7 +20,7 @@ from sim.policies.backpressure import DEFAULT, PULLS, READINGS, SHAPES, BackPres
 from sim.runner import run_episodes
 from sim.scenario import Scenario
 from sim.schema import SimParams
-from tests.scenarios import line_scenario, random_scenario
+from tests.scenarios import draw_post_matching, line_scenario, random_scenario
 
 VARIANTS = [(pull, f) for pull in PULLS for f in SHAPES]
 
@@ -198,9 +198,7 @@ def reference(sc, cfg, p, v):
 def states(draw):
     n = draw(st.integers(2, 6))
     seed = draw(st.integers(0, 1000))
-    v = np.array(draw(st.lists(st.integers(0, 15), min_size=n, max_size=n)), np.int64)
-    p = np.array(draw(st.lists(st.integers(0, 8), min_size=n, max_size=n)), np.int64)
-    p[v > 0] = 0  # after matching a node has waiting passengers or idle vehicles, not both
+    v, p = draw_post_matching(draw, st, n, v_max=15, p_max=8)
     k = draw(st.integers(1, n - 1))
     beta = draw(st.sampled_from([0.05, 0.25, 0.5, 1.0, 2.0, 5.0]))
     pull, f = draw(st.sampled_from(VARIANTS))

@@ -18,12 +18,12 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from common.errors import UserError, run_main
+from common.errors import UserError
 from pipeline import clean
 from pipeline.clean import EmptyStep, run
 from pipeline.schema import CleanParams
 from pipeline.tlc import RawLabel, origin_label
-from tests.helpers import REPO
+from tests.helpers import REPO, stage_error
 from tests.tlcfixtures import trip, trips_frame, write_lookup, write_trips
 
 D = dt.datetime
@@ -58,22 +58,12 @@ def stage_dir(tmp_path, monkeypatch):
     return tmp_path
 
 
-def stage_error(capsys) -> str:
-    """Run the clean stage as its command does; return its one-line error (exit status 2)."""
-    with pytest.raises(SystemExit) as ei:
-        run_main(clean.main)
-    assert ei.value.code == 2
-    err = capsys.readouterr().err
-    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
-    return err
-
-
 # ------------------------------------------------------------- a step left no rows
 def test_month_without_the_surcharge_writes_the_funnel_and_names_the_rule(stage_dir, capsys):
     """Like January 2019 (before the congestion surcharge): every row fails clean.congestion_surcharge."""
     rows = [trip(congestion_surcharge=0.0)] * 3 + [trip(congestion_surcharge=None)] * 2
     write_trips(stage_dir / "data/raw/trips.parquet", rows)
-    err = stage_error(capsys)
+    err = stage_error(clean.main, capsys)
     assert err.startswith(f"error: data.local.trips ({USER_TRIPS}, copied to data/raw/trips.parquet): ")
     assert "no rows left after step 'clean' (5 rows entered it)" in err
     assert "every row fails clean.congestion_surcharge (expected congestion_surcharge in [2.5], " \
@@ -159,7 +149,7 @@ def test_unused_column_duplicated_by_case_is_harmless(tmp_path):
 def test_duplicated_column_in_the_stage_names_the_users_file(stage_dir, capsys):
     df = trips_frame([trip()]).with_columns(pl.lit(1.0).alias("ratecodeid"))
     df.write_parquet(stage_dir / "data/raw/trips.parquet")
-    err = stage_error(capsys)
+    err = stage_error(clean.main, capsys)
     assert err.startswith(f"error: data.local.trips ({USER_TRIPS}, copied to data/raw/trips.parquet): "
                           "columns RatecodeID and ratecodeid differ only in case")
     # Not an empty step: the stage writes nothing.

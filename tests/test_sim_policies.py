@@ -20,7 +20,7 @@ from sim.policies.nopolicy import NoRebalancing
 from sim.policies.proportional import Proportional
 from sim.policies.costsensitive import desired_vehicles
 from sim.runner import run_episodes
-from tests.scenarios import line_scenario, random_scenario
+from tests.scenarios import draw_post_matching, line_scenario, random_scenario
 
 
 def line(hop: int, n: int = 4, fleet: int = 0):
@@ -178,9 +178,7 @@ def test_costsensitive_is_optimal_against_brute_force():
 def states(draw):
     n = draw(st.integers(2, 6))
     seed = draw(st.integers(0, 1000))
-    v = np.array(draw(st.lists(st.integers(0, 12), min_size=n, max_size=n)), np.int64)
-    p = np.array(draw(st.lists(st.integers(0, 12), min_size=n, max_size=n)), np.int64)
-    p[v > 0] = 0  # after matching a node has waiting passengers or idle vehicles, not both
+    v, p = draw_post_matching(draw, st, n, v_max=12, p_max=12)
     due = np.array(draw(st.lists(st.integers(0, 5), min_size=3 * n, max_size=3 * n)), np.int64).reshape(3, n)
     k = draw(st.integers(1, n - 1))
     return random_scenario(seed, n=n), decision(p, v, due=due), k

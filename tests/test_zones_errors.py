@@ -16,9 +16,8 @@ import geopandas as gpd
 import pytest
 from shapely.geometry import box
 
-from common.errors import run_main
 from pipeline import zones
-from tests.helpers import REPO
+from tests.helpers import REPO, stage_error
 from tests.tlcfixtures import write_lookup
 from tests.workspace import audit_env, run
 
@@ -62,15 +61,6 @@ def stage_dir(tmp_path, monkeypatch):
     return tmp_path
 
 
-def stage_error(capsys) -> str:
-    with pytest.raises(SystemExit) as ei:
-        run_main(zones.main)
-    assert ei.value.code == 2
-    err = capsys.readouterr().err
-    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
-    return err
-
-
 ZONES_LABEL = f"data.local.zones ({USER_SHP}, zipped into {RAW_ZONES})"
 LOOKUP_LABEL = f"data.local.lookup ({USER_LOOKUP}, copied to {RAW_LOOKUP})"
 
@@ -105,13 +95,13 @@ def test_zone_errors_name_the_users_file(stage_dir, capsys, case, message):
             params.write_text(params.read_text().replace("borough: Manhattan", "borough: Atlantis"))
         else:
             (stage_dir / RAW_LOOKUP).write_text("LocationID,Zone,service_zone\n236,x,Yellow Zone\n")
-    assert stage_error(capsys).startswith(f"error: {message}")
+    assert stage_error(zones.main, capsys).startswith(f"error: {message}")
 
 
 def test_zone_errors_name_the_url_of_a_tlc_download(stage_dir, capsys):
     (stage_dir / "data/raw/manifest.json").write_text(json.dumps(manifest("tlc")))
     (stage_dir / RAW_ZONES).write_bytes(b"<html>moved</html>")
-    err = stage_error(capsys)
+    err = stage_error(zones.main, capsys)
     url = "https://tlc.example/taxi_zones.zip"
     assert err.startswith(f"error: data.urls.zones ({url}, downloaded to {RAW_ZONES}): ")
 
@@ -119,7 +109,8 @@ def test_zone_errors_name_the_url_of_a_tlc_download(stage_dir, capsys):
 def test_without_a_manifest_errors_name_the_copy(stage_dir, capsys):
     (stage_dir / "data/raw/manifest.json").unlink()
     (stage_dir / RAW_ZONES).write_bytes(b"junk")
-    assert stage_error(capsys).startswith(f"error: {RAW_ZONES}: zone file is not a valid zip archive")
+    err = stage_error(zones.main, capsys)
+    assert err.startswith(f"error: {RAW_ZONES}: zone file is not a valid zip archive")
 
 
 def test_a_zones_run_that_succeeds_reads_no_manifest(stage_dir):
