@@ -29,6 +29,7 @@ stages:
       - data.source
       - data.year
       - data.month
+      - data.months
       - data.sample_rows
       - data.urls
       - data.local
@@ -49,6 +50,7 @@ stages:
       - reports/schema.py
       - pipeline/clean.py
       - pipeline/tlc.py
+      # one month's file, or the directory of one file per month of data.months
       - data/raw/trips.parquet
       - data/raw/taxi_zone_lookup.csv
       - data/raw/manifest.json
@@ -142,12 +144,16 @@ stages:
       - reports/schema.py
       - pipeline/demand.py
       - pipeline/geo.py
+      - pipeline/fit.py
+      - pipeline/holdout.py
       - data/raw/manifest.json
       - data/clean/trips.parquet
       - data/zones/zones.csv
       - results/fit/selected_zones.json
     params:
       - model
+      # the fit / held-out split of the recorded trips (recorded_trips.parquet), as pipeline/holdout.py
+      - fit.holdout_fit_days
     outs:
       - data/model:
           cache: false
@@ -211,10 +217,13 @@ stages:
       - sim/env.py
       - sim/arrivals.py
       - sim/core.py
+      - sim/episode.py
       - sim/runner.py
       - sim/scenario.py
       - sim/fluid.py
       - sim/fleets.py
+      - sim/fanout.py
+      - sim/seeds.py
       - sim/policies/__init__.py
       - sim/policies/base.py
       - sim/policies/kernels.py
@@ -231,6 +240,7 @@ stages:
       - sim.neighbors
       - sim.dispatch_ratio
       - sim.obs_due_intervals
+      - sim.patience_s
       - eval.fleets
       - reward
       - ppo.profile
@@ -241,7 +251,9 @@ stages:
       - ppo.lr
       - ppo.checkpoint_every
       - ppo.validation_episodes
-      - ppo.workers
+      - ppo.device
+      - ppo.seeds
+      - ray
     outs:
       # persist: a killed run resumes from its checkpoint instead of starting over
       - models/ppo:
@@ -267,10 +279,14 @@ stages:
       - sim/env.py
       - sim/arrivals.py
       - sim/core.py
+      - sim/episode.py
       - sim/runner.py
       - sim/scenario.py
       - sim/fluid.py
       - sim/fleets.py
+      - sim/fanout.py
+      - sim/seeds.py
+      - sim/replay.py
       - sim/policies
       - paper/results_fleet_1000.csv
       - paper/results_fleet_600.csv
@@ -278,6 +294,9 @@ stages:
       - data/model_alt
       - models/ppo
     params:
+      - seed
+      - ppo.seeds
+      - ray
       - alpha
       - sim
       - eval
@@ -319,10 +338,14 @@ stages:
       - sim/env.py
       - sim/arrivals.py
       - sim/core.py
+      - sim/episode.py
       - sim/runner.py
       - sim/scenario.py
       - sim/fluid.py
       - sim/fleets.py
+      - sim/fanout.py
+      - sim/seeds.py
+      - sim/replay.py
       - sim/policies
       - data/model
     params:
@@ -332,6 +355,7 @@ stages:
       - sim.neighbors
       - sim.dispatch_ratio
       - sim.obs_due_intervals
+      - sim.patience_s
       - eval.episodes
       - eval.seed
       - ppo.profile
@@ -341,7 +365,8 @@ stages:
       - ppo.lr
       - ppo.checkpoint_every
       - ppo.validation_episodes
-      - ppo.workers
+      - ppo.device
+      - ray
       - ppo.sweep
       - reward
     outs:
@@ -380,9 +405,13 @@ stages:
       - sim/env.py
       - sim/arrivals.py
       - sim/core.py
+      - sim/episode.py
       - sim/runner.py
       - sim/scenario.py
       - sim/fleets.py
+      - sim/fanout.py
+      - sim/seeds.py
+      - sim/replay.py
       - sim/policies
       - paper/results_fleet_1000.csv
       - paper/results_fleet_600.csv
@@ -397,14 +426,14 @@ stages:
       - dvclive/train
     params:
       - alpha
-      - ppo.workers
+      - ppo.seeds
+      - ray.workers
     outs:
       - reports/results.html:
           cache: false
           persist: true
 
 plots:
-  - dvclive/train/fleet_1000/plots/metrics:
-      x: step
-  - dvclive/train/fleet_600/plots/metrics:
+  # every (fleet, seed) run's curves: dvclive/train/fleet_<m>/seed_<s>/plots/metrics
+  - dvclive/train:
       x: step

@@ -8,7 +8,8 @@ data:
   source: sample   # sample (offline sample city) | tlc (download) | local (files below)
   year: 2019
   month: 12
-  sample_rows: 6896317   # rows of the sample city's month (the paper's December 2019)
+  months: null     # several months instead of year/month: ["2019-10", "2019-11", "2019-12"] or "2019-10..2019-12"
+  sample_rows: 6896317   # rows of each sample city month (the paper's December 2019 has 6,896,317)
   urls:
     trips: "https://d37ci6vzurychx.cloudfront.net/trip-data/yellow_tripdata_{year:04d}-{month:02d}.parquet"
     zones: "https://d37ci6vzurychx.cloudfront.net/misc/taxi_zones.zip"
@@ -19,7 +20,7 @@ data:
     retries: 4
     backoff_s: 2.0
   local:
-    trips: null    # a TLC yellow trips parquet
+    trips: null    # a TLC yellow trips parquet (with data.months: a list, one per month, in order)
     zones: null    # a taxi-zone shapefile (.shp) or its zip
     lookup: null   # the taxi-zone lookup CSV
 
@@ -64,16 +65,19 @@ sim:
   costsensitive_time_limit_s: 2.0  # HiGHS time limit per CostSensitive decision
   costsensitive_lookahead_intervals: 1  # H: CostSensitive's v_i = idle + vehicles due within H intervals
   invalid_action: raise            # raise | clip: a decision with sum_j y_ij > v_i is a policy bug
+  patience_s: null                 # mean (s) of an exponential patience: unserved riders leave when it runs out; null: never (the paper)
 
 reward:                            # units of the PPO reward -sum p - alpha * EVMT (see sim/objective.py)
   evmt_unit: max_row_sum           # max_row_sum (the authors' environment, 39.57 mi here) | miles (the paper's equation)
   queue_weights: arrival_share     # arrival_share (the authors' environment) | none (sum_i p_i)
+  abandon_weight: 0.0              # w: the reward loses w per rider who leaves unserved (with sim.patience_s)
 
 eval:
   episodes: 10                     # test episodes per policy and fleet (seeds eval.seed, episode 0..N-1)
   seed: 0
   fleets: [1000, 600]              # vehicles, or "<f>x": f times the fluid bound, rounded up (sim/fleets.py)
   policies: [PPO, MaxWeight, BackPressure, Proportional, CostSensitive, None]
+  arrivals: poisson                # poisson (drawn from the model) | replay (the held-out weekdays' recorded trips, sim/replay.py)
 
 ppo:
   profile: default                 # default (~8 min per policy) | paper (the paper's Table 3) | smoke (tests)
@@ -84,8 +88,14 @@ ppo:
   lr: null
   checkpoint_every: null           # iterations between checkpoints (and validation against MaxWeight)
   validation_episodes: null
-  workers: 2                       # policies trained in parallel, one process (one core) each
+  seeds: 3                         # training seeds per fleet (seed, seed + 1, ...); results are given per seed and across them
+  device: auto                     # gradient steps on cuda when PyTorch sees a GPU, else cpu (the CPU build here: cpu)
   sweep:                           # the paper's trade-off: one PPO policy per alpha at one fleet size
     alphas: [0.01, 0.1, 1, 10, 100, 1000]
     fleet: 1000
-    iterations: null               # null keeps the profile's value (the main policies' budget, so alpha = 10 is the train stage's policy)
+    iterations: null               # null keeps the profile's value (the main policies' budget, so alpha = 10 is the train stage's first seed)
+    seeds: 1                       # training seeds per alpha (one: six alphas at three seeds would not fit the 30-minute budget)
+
+ray:                               # fan-out of training runs and evaluations as Ray tasks (sim/fanout.py)
+  workers: 2                       # tasks at a time on the local Ray, one core each (1: no Ray, everything in the stage's process)
+  address: null                    # an existing Ray cluster ("auto", "ray://host:10001"); null: $RAY_ADDRESS if set, else a local Ray

@@ -1,16 +1,22 @@
-"""Benchmark of the data stages on the full-size sample month.
+"""Benchmark of the data stages on the full-size sample month, and of ``clean`` on twelve months.
 
 Measures wall time and peak RSS of the ``clean``, ``fit`` and ``demand`` stages,
 each run as its own process exactly as DVC runs it, and, on the same file, two
 references for the cleaning filters: a straightforward pandas implementation
 (read every column, boolean masks) and the same rules as one DuckDB SQL query
-writing the same sorted columns. Prints a table; ``--json PATH`` also
-writes the figures.
+writing the same sorted columns. Then ``clean`` and the DuckDB query again, in
+the same run, on ``--months`` sample months (``data.months`` 2019-01 to 2019-12 by
+default: twelve files of ``--rows`` rows each; DuckDB reads the same twelve files,
+each month's ``in_month`` rule its own, as ``clean`` does). Prints a table;
+``--json PATH`` also writes the figures (``clean_1_month_s``, ``duckdb_1_month_s``,
+``clean_12_months_s``, ``duckdb_12_months_s`` and the ``*_peak_mib`` of each).
 
-    python benchmarks/bench_pipeline.py [--rows 6896317] [--work DIR] [--json PATH]
+    python benchmarks/bench_pipeline.py [--rows 6896317] [--months 12] [--work DIR] [--json PATH]
 
-The sample month is generated once into ``--work`` (default: a temp dir) by the
-``download`` stage's sample source, unless it is already there.
+The sample months are generated once into ``--work`` (default: a temp dir;
+``one/`` and ``months/`` under it) by the ``download`` stage's sample source,
+unless they are already there (about 1.3 GB and 2 to 3 minutes for twelve
+full-size months on two cores).
 """
 
 from __future__ import annotations
@@ -70,12 +76,20 @@ print("COUNTS " + json.dumps(counts))
 """
 
 # The DuckDB reference (issue 10: the tool users would otherwise pick): the same rules in one SQL
-# query over the same parquet, the same funnel counts, the same columns written sorted the same way.
+# query over the same parquet files (one per month, each with its own month for the in_month rule),
+# the same funnel counts, the same columns written sorted the same way.
 DUCKDB_REFERENCE = """
 import csv, json
 import duckdb
 import config as P
 p = P.load().clean
+# The months and their files as pipeline.tlc.trips_names lays them out (not imported: polars and
+# pyarrow would count in DuckDB's memory).
+manifest = json.load(open("data/raw/manifest.json"))
+names = manifest.get("months") or [f"{manifest['year']:04d}-{manifest['month']:02d}"]
+months = [(int(m[:4]), int(m[5:7])) for m in names]
+files = ["data/raw/trips.parquet"] if len(names) == 1 else [f"data/raw/trips.parquet/{m}.parquet" for m in names]
+bounds = [(f"{y:04d}-{m:02d}-01", f"{y + m // 12:04d}-{m % 12 + 1:02d}-01") for y, m in months]
 with open("data/raw/taxi_zone_lookup.csv", newline="") as f:
     zones = sorted(int(r["LocationID"]) for r in csv.DictReader(f) if r["Borough"] == "Manhattan")
 (a, b) = [t.hour * 3600 + t.minute * 60 + t.second for t in p.window_times]
@@ -88,7 +102,7 @@ rules = " AND ".join([
     f"passenger_count BETWEEN {p.passengers[0]} AND {p.passengers[1]}",
     cents("mta_tax", p.mta_tax), cents("improvement_surcharge", p.improvement_surcharge),
     cents("congestion_surcharge", p.congestion_surcharge),
-    "tpep_pickup_datetime >= TIMESTAMP '2019-12-01' AND tpep_pickup_datetime < TIMESTAMP '2020-01-01'"])
+    "tpep_pickup_datetime >= month_start AND tpep_pickup_datetime < month_end"])
 steps = {
     "window": f"(extract('epoch' FROM tpep_pickup_datetime::TIME)) >= {a} AND "
               f"(extract('epoch' FROM tpep_pickup_datetime::TIME)) < {b}",
@@ -98,13 +112,20 @@ steps = {
     "weekdays": f"isodow(tpep_pickup_datetime) - 1 IN ({ints(p.weekdays)})",
 }
 con = duckdb.connect()
-con.execute("CREATE VIEW trips AS SELECT * FROM read_parquet('data/raw/trips.parquet')")
-conds, cols = [], ["count(*) AS raw"]
+# All files in one read_parquet (as a glob would); each row's month from its file.
+case = lambda k: "CASE filename " + " ".join(f"WHEN '{f}' THEN TIMESTAMP '{b[k]}'" for f, b in zip(files, bounds))
+listed = ", ".join(f"'{f}'" for f in files)
+con.execute(f"CREATE VIEW trips AS SELECT * EXCLUDE (filename), {case(0)} END AS month_start, "
+            f"{case(1)} END AS month_end FROM read_parquet([{listed}], filename=true)")
+conds, cols = [], []
 for name, cond in steps.items():
     conds.append(f"({cond})")
     cols.append(f"count(*) FILTER (WHERE {' AND '.join(conds)}) AS {name}")
-row = con.execute(f"SELECT {', '.join(cols)} FROM trips").fetchone()
-counts = dict(zip(["raw", *steps], map(int, row)))
+# The window first (about 4% of the rows), as clean does: FILTER clauses over every row would
+# evaluate every rule on all of them (4.6x slower at twelve months).
+raw = con.execute("SELECT count(*) FROM trips").fetchone()[0]
+row = con.execute(f"SELECT {', '.join(cols)} FROM trips WHERE {conds[0]}").fetchone()
+counts = dict(zip(["raw", *steps], map(int, (raw, *row))))
 con.execute(f\"\"\"COPY (SELECT tpep_pickup_datetime AS pickup, tpep_dropoff_datetime AS dropoff, PULocationID,
     DOLocationID, date_diff('second', tpep_pickup_datetime, tpep_dropoff_datetime) AS trip_time_s, trip_distance,
     tpep_pickup_datetime::DATE AS date, isodow(tpep_pickup_datetime) - 1 AS day_of_week
@@ -126,7 +147,7 @@ def timed(code: str) -> str:
 def run_measured(code: str, arg: str | None, cwd: Path) -> tuple[dict, str]:
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     cmd = [sys.executable, "-c", code] + ([arg] if arg else [])
-    r = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True)
+    r = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, check=False)
     if r.returncode != 0:
         raise SystemExit(f"{arg or 'reference'} failed:\n{r.stderr[-3000:]}")
     lines = r.stdout.splitlines()
@@ -134,54 +155,89 @@ def run_measured(code: str, arg: str | None, cwd: Path) -> tuple[dict, str]:
     return stats, r.stdout
 
 
-def prepare(work: Path, rows: int) -> None:
+def twelve_months(n: int) -> list[str]:
+    """``n`` months of 2019 onwards, January first (2019-01 ... 2019-12 for twelve)."""
+    return [f"{2019 + k // 12:04d}-{k % 12 + 1:02d}" for k in range(n)]
+
+
+def prepare(work: Path, rows: int, months: list[str] | None = None, zones: bool = True) -> dict | None:
+    """Params and the sample city in ``work`` (``months``: ``data.months``, else the one default month);
+    returns the generation's figures when it had to generate."""
+    work.mkdir(parents=True, exist_ok=True)
     params = yaml.safe_load((REPO / "params.yaml").read_text())
     params["data"]["source"] = "sample"
     params["data"]["sample_rows"] = rows
+    params["data"]["months"] = months
     (work / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     manifest = work / "data" / "raw" / "manifest.json"
-    if not (manifest.exists() and json.loads(manifest.read_text()).get("rows") == rows):
-        print(f"generating the sample month ({rows:,} rows) in {work} ...", file=sys.stderr)
+    stats = None
+    have = json.loads(manifest.read_text()) if manifest.exists() else {}
+    if not (have.get("rows") == rows and have.get("months") == (months if months and len(months) > 1 else None)):
+        what = f"{len(months)} sample months" if months else "the sample month"
+        print(f"generating {what} ({rows:,} rows each) in {work} ...", file=sys.stderr)
         stats, _ = run_measured(MEASURE, "pipeline.download", work)
         print(f"  download (sample city): {stats['wall_s']:.1f} s, {stats['peak_rss_mib']:.0f} MiB", file=sys.stderr)
-    if not (work / "data" / "zones" / "zones.csv").exists():
+    if zones and not (work / "data" / "zones" / "zones.csv").exists():
         run_measured(MEASURE, "pipeline.zones", work)  # fit and demand read the zone table
+    return stats
+
+
+def funnel_counts(work: Path) -> dict:
+    funnel = json.loads((work / "results" / "clean" / "funnel.json").read_text())
+    return {s["name"]: s["rows"] for s in funnel["steps"]}
+
+
+def ref_counts(out: str) -> dict:
+    return json.loads(next(x for x in out.splitlines() if x.startswith("COUNTS "))[7:])
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--rows", type=int, default=6_896_317)
+    ap.add_argument("--rows", type=int, default=6_896_317, help="rows of each sample month")
+    ap.add_argument("--months", type=int, default=12, help="months of the several-month run (0: none)")
     ap.add_argument("--work", type=Path, default=None, help="working directory (kept); default a temp dir")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
-    work = args.work or Path(tempfile.mkdtemp(prefix="bench_pipeline_"))
-    work.mkdir(parents=True, exist_ok=True)
+    root = args.work or Path(tempfile.mkdtemp(prefix="bench_pipeline_"))
+    one, several = root / "one", root / "months"
+    n = args.months
     try:
-        prepare(work, args.rows)
+        prepare(one, args.rows)
         results = {"rows": args.rows, "cpu_count": os.cpu_count()}
         for stage in ("clean", "fit", "demand"):
-            stats, _ = run_measured(MEASURE, f"pipeline.{stage}", work)
+            stats, _ = run_measured(MEASURE, f"pipeline.{stage}", one)
             results[stage] = stats
-        funnel = json.loads((work / "results" / "clean" / "funnel.json").read_text())
-        ours = {s["name"]: s["rows"] for s in funnel["steps"]}
-        stats, out = run_measured(timed(PANDAS_REFERENCE), None, work)
-        ref_counts = json.loads(next(x for x in out.splitlines() if x.startswith("COUNTS "))[7:])
+        ours = funnel_counts(one)
+        stats, out = run_measured(timed(PANDAS_REFERENCE), None, one)
         results["pandas_reference_clean"] = stats
-        results["counts_agree"] = ours == ref_counts
-        stats, out = run_measured(timed(DUCKDB_REFERENCE), None, work)
-        duck_counts = json.loads(next(x for x in out.splitlines() if x.startswith("COUNTS "))[7:])
+        results["counts_agree"] = ours == ref_counts(out)
+        stats, out = run_measured(timed(DUCKDB_REFERENCE), None, one)
         results["duckdb_reference_clean"] = stats
-        results["duckdb_counts_agree"] = ours == duck_counts
-        # The issue's names for the figures (one month here; twelve need data.months, not built yet).
+        results["duckdb_counts_agree"] = ours == ref_counts(out)
+        # The issue's names for the figures.
         results["clean_1_month_s"], results["clean_1_month_peak_mib"] = (
             results["clean"]["wall_s"], results["clean"]["peak_rss_mib"])
         results["duckdb_1_month_s"], results["duckdb_1_month_peak_mib"] = stats["wall_s"], stats["peak_rss_mib"]
         pandas = results["pandas_reference_clean"]
         results["speedup_clean_vs_pandas"] = pandas["wall_s"] / results["clean"]["wall_s"]
         results["rss_ratio_pandas_vs_clean"] = pandas["peak_rss_mib"] / results["clean"]["peak_rss_mib"]
+        if n > 1:
+            months = twelve_months(n)
+            generated = prepare(several, args.rows, months, zones=False)
+            results["months"] = months
+            if generated:
+                results["generate_months"] = generated
+            clean, _ = run_measured(MEASURE, "pipeline.clean", several)
+            ours = funnel_counts(several)
+            duck, out = run_measured(timed(DUCKDB_REFERENCE), None, several)
+            results[f"clean_{n}_months"], results[f"duckdb_reference_clean_{n}_months"] = clean, duck
+            results[f"duckdb_{n}_months_counts_agree"] = ours == ref_counts(out)
+            results[f"rows_{n}_months"] = ours["raw"]
+            results[f"clean_{n}_months_s"], results[f"clean_{n}_months_peak_mib"] = clean["wall_s"], clean["peak_rss_mib"]
+            results[f"duckdb_{n}_months_s"], results[f"duckdb_{n}_months_peak_mib"] = duck["wall_s"], duck["peak_rss_mib"]
     finally:
         if args.work is None:
-            shutil.rmtree(work, ignore_errors=True)
+            shutil.rmtree(root, ignore_errors=True)
 
     print(f"\nData stages on the sample month, {args.rows:,} rows, {os.cpu_count()} cores")
     print(f"{'stage':<24}{'wall (s)':>10}{'peak RSS (MiB)':>16}")
@@ -190,6 +246,14 @@ def main() -> None:
     print(f"clean against DuckDB: {results['clean_1_month_s'] / results['duckdb_1_month_s']:.2f}x the time, "
           f"{results['clean_1_month_peak_mib'] / results['duckdb_1_month_peak_mib']:.2f}x the memory; "
           f"funnel counts agree: {results['duckdb_counts_agree']}")
+    if n > 1:
+        print(f"\nclean on {n} sample months ({results['months'][0]} to {results['months'][-1]}), "
+              f"{results[f'rows_{n}_months']:,} rows")
+        for key in (f"clean_{n}_months", f"duckdb_reference_clean_{n}_months"):
+            print(f"{key:<32}{results[key]['wall_s']:>10.2f}{results[key]['peak_rss_mib']:>16.0f}")
+        print(f"clean against DuckDB: {results[f'clean_{n}_months_s'] / results[f'duckdb_{n}_months_s']:.2f}x the "
+              f"time, {results[f'clean_{n}_months_peak_mib'] / results[f'duckdb_{n}_months_peak_mib']:.2f}x the "
+              f"memory; funnel counts agree: {results[f'duckdb_{n}_months_counts_agree']}")
     print(f"clean is {results['speedup_clean_vs_pandas']:.1f}x faster than the pandas reference, "
           f"with {results['rss_ratio_pandas_vs_clean']:.1f}x less memory; funnel counts agree: {results['counts_agree']}")
     if args.json:

@@ -15,6 +15,10 @@ pinned to one CPU with NUMBA_NUM_THREADS=1:
   the None policy's, / 360) and through the Python interface (``decide`` on
   the decision states of its own episode);
 * one step of the batched vector env (64 episodes, 100 simulated seconds each);
+* PPO's evaluation cost (default 2 x 256 networks, one torch thread) per episode-decision, one
+  episode at a time and batched over 11 episodes, beside MaxWeight through the same Python path;
+* impatient passengers: the dynamics with and without a patience (``sim.patience_s`` =
+  600 s) on the same drawn passengers, at m = 1000 and m = 600, best of N each, interleaved;
 * the plain pure-Python reference (:mod:`sim.reference`) on the same drawn
   passengers, with a check that it gives identical results.
   ``ratio_vs_reference`` compares like with like (reference time / core
@@ -47,6 +51,7 @@ import resource
 import numpy as np
 
 HORIZON, INTERVAL, FLEET, K = 36_000, 100, 1000, 15
+PATIENCE_S = 600.0  # mean patience of the with-patience measurement (s)
 
 
 def _pin_one_core() -> int | None:
@@ -121,6 +126,30 @@ def main(argv: list[str] | None = None) -> dict:
     dyn_s = best_of(dynamics_only, args.repeats)
     sample_s = best_of(lambda: sample_episode(sc.lam, HORIZON, seed(1)), args.repeats)
 
+    # Impatient passengers: the same passengers with and without a patience each, same policy. The two
+    # are timed alternately, so that a slow spell of a shared machine hits both.
+    impatient = sample_episode(sc.lam, HORIZON, seed(0), PATIENCE_S)
+    patience = {"patience_s": PATIENCE_S}
+    for m in (FLEET, 600):
+        scm = sc.with_fleet(m)
+        polm, simm = make_policy("MaxWeight", scm, cfg), BatchSim(scm, 1, HORIZON, INTERVAL)
+
+        def run_with(arr, simm=simm, polm=polm):
+            simm.load(0, arr)
+            run_compiled(simm, polm)
+
+        plain_t, patient_t = [], []
+        for _ in range(args.repeats):
+            plain_t.append(best_of(lambda: run_with(arr0), 1))
+            patient_t.append(best_of(lambda: run_with(impatient), 1))
+        run_with(impatient)
+        simm.check_invariants(0)
+        res = simm.result(0)
+        patience[str(m)] = {
+            "without_sim_s_per_s": HORIZON / min(plain_t), "with_sim_s_per_s": HORIZON / min(patient_t),
+            "with_over_without_time": min(patient_t) / min(plain_t), "abandoned": res.abandoned,
+            "abandon_rate": res.abandon_rate}
+
     # A batch of 64 episodes.
     sim64 = BatchSim(sc, 64, HORIZON, INTERVAL)
 
@@ -153,6 +182,29 @@ def main(argv: list[str] | None = None) -> dict:
         if pol.diagnostics():
             entry["diagnostics"] = pol.diagnostics()
         per_decision[name] = entry
+
+    # PPO (the default 2 x 256 networks, untrained: the cost does not depend on the weights) evaluated
+    # one episode at a time and batched over the evaluation's 11 episodes (10 Poisson + the paper's),
+    # against MaxWeight through the same path; per episode-decision, simulation included.
+    import torch
+
+    from sim.agent import Agent
+    from sim.env import Encoding
+    from sim.policies.ppo import PPO
+
+    torch.manual_seed(0)
+    enc = Encoding(sc, 10.0, K, 0.5, 3, INTERVAL)
+    ppo = PPO.from_agent(Agent(enc.obs_dim, enc.n, int(enc.single_action_space.nvec[0])), None, enc)
+    arr11 = [sample_episode(sc.lam, HORIZON, seed(e)) for e in range(11)]
+    ppo_eval = {}
+    for name, pol in (("PPO", ppo), ("MaxWeight", mw)):
+        for b in (1, 11):
+            t = best_of(lambda pol=pol, b=b: run_episodes(sc, pol, arr11[:b], HORIZON, INTERVAL, compiled=False),
+                        max(2, args.repeats // 3))
+            ppo_eval[f"{name}_batch{b}_us_per_decision"] = t / (b * decisions) * 1e6
+    ppo_eval["ratio_batch11"] = ppo_eval["PPO_batch11_us_per_decision"] / ppo_eval["MaxWeight_batch11_us_per_decision"]
+    ppo_eval["ratio_batch11_vs_maxweight_batch1"] = (ppo_eval["PPO_batch11_us_per_decision"]
+                                                     / ppo_eval["MaxWeight_batch1_us_per_decision"])
 
     # The batched vector env, one step (64 decisions, 64 x 100 simulated seconds).
     acts = np.random.default_rng(0).integers(0, K + 1, (64, sc.n))
@@ -199,6 +251,8 @@ def main(argv: list[str] | None = None) -> dict:
         "ratio_end_to_end_vs_reference": ref_s / single_s,
         "reference_identical": identical,
         "policy_cost_per_decision_us": per_decision,
+        "ppo_evaluation": ppo_eval,
+        "patience": patience,
         "peak_rss_mib": peak_mib,
         "targets": {"sim_s_per_s": 1_000_000, "ratio_vs_reference": 100},
     }
@@ -217,6 +271,17 @@ def main(argv: list[str] | None = None) -> dict:
     for name, e in per_decision.items():
         k = f"{e['in_kernel_us']:9.2f}" if "in_kernel_us" in e else "        -"
         print(f"                         {name:<13} {k}   {e['python_interface_us']:10.2f}")
+    for m in (FLEET, 600):
+        e = patience[str(m)]
+        print(f"patience {PATIENCE_S:g} s, m = {m:<5}: {e['with_sim_s_per_s']:12,.0f} sim-s per s with, "
+              f"{e['without_sim_s_per_s']:12,.0f} without (x{e['with_over_without_time']:.2f} the time; "
+              f"{e['abandoned']} abandoned, {100 * e['abandon_rate']:.1f}%)")
+    print("PPO evaluation (us per episode-decision, simulation included, Python path):")
+    for b in (1, 11):
+        print(f"  batch of {b:>2}: PPO {ppo_eval[f'PPO_batch{b}_us_per_decision']:8.1f}, "
+              f"MaxWeight {ppo_eval[f'MaxWeight_batch{b}_us_per_decision']:8.1f}")
+    print(f"  PPO batched over 11 episodes: {ppo_eval['ratio_batch11']:.1f}x MaxWeight batched alike, "
+          f"{ppo_eval['ratio_batch11_vs_maxweight_batch1']:.1f}x MaxWeight one episode at a time")
     print(f"peak RSS               : {peak_mib:.0f} MiB")
     ok = out["single_episode_sim_s_per_s"] >= 1e6 and out["ratio_vs_reference"] >= 100 and identical
     print(f"targets (>= 1,000,000 sim-s per s end to end, >= 100x the reference like for like, identical): "

@@ -20,11 +20,28 @@ column = destination j):
 model); :func:`read` validates everything and raises a
 :class:`~common.errors.UserError` that names the file. The mean interarrival
 matrix is derived from the rates on writing, so the two cannot disagree.
+
+Optional, and read on its own by :func:`read_recorded` (:func:`read` does not load it):
+
+``recorded_trips.parquet``   the recorded trips the model was fitted from, one row per trip
+                             between two different zones of the model (:class:`RecordedTrips`):
+                             ``day`` (date), ``second`` (int, pickup time minus the window start,
+                             in [0, window_s)), ``origin`` and ``dest`` (LocationID),
+                             ``trip_time_s`` (int, dropoff minus pickup), ``held_out`` (bool: the
+                             day is not a fit day); sorted by day, second, origin, dest, trip_time_s
+``model.json`` ``recorded_trips``  its entry: ``file``, ``window_s``, ``fit_days`` and
+                             ``held_out_days`` (ISO dates: every day of the table, a day without
+                             trips included), and the trip counts
+
+A model directory without the file (and the entry) is valid, as before: :func:`read_recorded`
+returns None. Optional files are versioned by their presence and their entry, not by
+``schema_version``, so older model directories still read.
 """
 
 from __future__ import annotations
 
 import csv
+import datetime as dt
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -43,11 +60,15 @@ TRIP_TIME_FILE = "mean_trip_time_s.csv"
 DISTANCE_FILE = "distance_miles.csv"
 TRAVEL_TIME_FILE = "travel_time_s.csv"
 MODEL_FILE = "model.json"
+RECORDED_FILE = "recorded_trips.parquet"
+RECORDED_KEY = "recorded_trips"  # its entry in model.json
 
 #: Every file of a model directory, in writing order.
 FILES = (RATE_FILE, INTERARRIVAL_FILE, TRIP_TIME_FILE, DISTANCE_FILE, TRAVEL_TIME_FILE, ZONES_FILE, MODEL_FILE)
 
 ZONE_COLUMNS = ("LocationID", "name", "lat", "lon", "pickups")
+RECORDED_COLUMNS = ("day", "second", "origin", "dest", "trip_time_s", "held_out")
+RECORDED_SORT = RECORDED_COLUMNS[:5]  # the order of the rows
 
 #: Longest travel time a model may hold (the simulator's arrival ring buffer is sized by it).
 MAX_TRAVEL_TIME_S = 1 << 20
@@ -73,6 +94,7 @@ class DemandModel:
     speed_mph: float
     mean_trip_time: np.ndarray | None = None  # (n, n) seconds, NaN where no trip was observed
     info: dict = field(default_factory=dict)  # provenance written into model.json
+    recorded: RecordedTrips | None = None  # written when given; read back by read_recorded, not by read
 
     @property
     def n(self) -> int:
@@ -92,7 +114,110 @@ class DemandModel:
         validate_travel_times(self.travel_time, where)
         validate_distances(self.distance, where)
         _check_speed(self.speed_mph, where)
+        if self.recorded is not None:
+            self.recorded.validate(f"{where}/{RECORDED_FILE}", self.zone_ids)
+            if self.info.get("window_s", self.recorded.window_s) != self.recorded.window_s:
+                raise UserError(f"{where}: the recorded trips' window_s {self.recorded.window_s} is not the "
+                                f"model's {self.info['window_s']}")
         return self
+
+
+# ------------------------------------------------------------------- recorded trips
+@dataclass(frozen=True, eq=False)
+class RecordedTrips:
+    """The recorded trips of a model (``recorded_trips.parquet``), in the file's row order.
+
+    The rows are sorted by day, second, origin, dest and trip time, so the trips of one day are
+    contiguous and in arrival order (:meth:`rows_of`). ``fit_days`` and ``held_out_days`` list
+    every day of the split, a day without a trip included (it has no row).
+    """
+
+    day: np.ndarray  # (N,) datetime64[D]
+    second: np.ndarray  # (N,) int64, pickup time minus the window start, in [0, window_s)
+    origin: np.ndarray  # (N,) int64 LocationID
+    dest: np.ndarray  # (N,) int64 LocationID, != origin
+    trip_time_s: np.ndarray  # (N,) int64, the recorded trip time (dropoff minus pickup)
+    held_out: np.ndarray  # (N,) bool: the row's day is one of held_out_days
+    window_s: int  # the recorded window's length, seconds
+    fit_days: tuple[dt.date, ...]  # in date order
+    held_out_days: tuple[dt.date, ...]  # in date order
+
+    @property
+    def count(self) -> int:
+        return len(self.second)
+
+    def days(self, held_out_only: bool = True) -> tuple[dt.date, ...]:
+        """The held-out days (or every day of the split), in date order."""
+        return self.held_out_days if held_out_only else tuple(sorted(self.fit_days + self.held_out_days))
+
+    def rows_of(self, day: dt.date) -> slice:
+        """The rows of ``day`` (an empty slice for a day without trips)."""
+        d = np.datetime64(day, "D")
+        return slice(int(np.searchsorted(self.day, d, "left")), int(np.searchsorted(self.day, d, "right")))
+
+    def summary(self) -> dict:
+        """The ``recorded_trips`` entry of model.json."""
+        return {
+            "file": RECORDED_FILE, "window_s": int(self.window_s),
+            "fit_days": [d.isoformat() for d in self.fit_days],
+            "held_out_days": [d.isoformat() for d in self.held_out_days],
+            "trips": self.count, "trips_fit": int((~self.held_out).sum()), "trips_held_out": int(self.held_out.sum()),
+            "trips_per_held_out_day": [self.rows_of(d).stop - self.rows_of(d).start for d in self.held_out_days],
+        }
+
+    def validate(self, where: str, zone_ids: tuple[int, ...] | None = None) -> RecordedTrips:
+        """Check the columns against each other, the days and ``zone_ids``; return self."""
+        if not isinstance(self.window_s, (int, np.integer)) or isinstance(self.window_s, bool) or self.window_s < 1:
+            raise UserError(f"{where}: window_s must be a whole number of seconds >= 1, got {self.window_s!r}")
+        for name, days in (("fit_days", self.fit_days), ("held_out_days", self.held_out_days)):
+            if list(days) != sorted(set(days)):
+                raise UserError(f"{where}: {name} must be distinct dates in date order")
+        if set(self.fit_days) & set(self.held_out_days):
+            raise UserError(f"{where}: a day is both a fit day and a held-out day")
+        cols = {c: getattr(self, c) for c in RECORDED_COLUMNS}
+        for c, a in cols.items():
+            kind = {"day": "M", "held_out": "b"}.get(c, "i")
+            if np.ndim(a) != 1 or len(a) != self.count or a.dtype.kind != kind or (kind == "M" and a.dtype != "M8[D]"):
+                raise UserError(f"{where}: column '{c}' must be one {RECORDED_DTYPES[c]} per trip")
+        checks = (
+            ("second", (self.second < 0) | (self.second >= self.window_s), f"outside [0, window_s = {self.window_s})"),
+            ("dest", self.origin == self.dest, "equal to origin (an intrazonal trip)"),
+            ("trip_time_s", self.trip_time_s < 0, "negative"),
+            ("day", ~np.isin(self.day, np.array(self.fit_days + self.held_out_days, dtype="M8[D]")),
+             "not among the fit and held-out days"),
+            ("held_out", self.held_out != np.isin(self.day, np.array(self.held_out_days, dtype="M8[D]")),
+             "not true exactly on the held-out days"),
+        )
+        if zone_ids is not None:
+            ids = np.array(zone_ids)
+            checks += (("origin", ~np.isin(self.origin, ids), f"not a zone of {ZONES_FILE}"),
+                       ("dest", ~np.isin(self.dest, ids), f"not a zone of {ZONES_FILE}"))
+        for c, bad, what in checks:
+            if bad.any():
+                k = int(np.argmax(bad))
+                raise UserError(f"{where}: column '{c}' is {what} at row {k} ({cols[c][k]})")
+        k = _first_unsorted([cols[c] for c in RECORDED_SORT])
+        if k is not None:
+            raise UserError(f"{where}: rows not sorted by {', '.join(RECORDED_SORT)} (row {k})")
+        return self
+
+
+RECORDED_DTYPES = {"day": "date", "second": "integer", "origin": "integer", "dest": "integer",
+                   "trip_time_s": "integer", "held_out": "boolean"}
+# How the table is written (polars, no timestamp in its metadata): the same rows give the same bytes.
+PARQUET_SETTINGS = {"compression": "zstd", "compression_level": 3, "statistics": True, "row_group_size": 1 << 18}
+
+
+def _first_unsorted(keys: list[np.ndarray]) -> int | None:
+    """The first row k with row k - 1 after it in the lexicographic order of ``keys`` (primary first)."""
+    if len(keys[0]) < 2:
+        return None
+    tied = np.ones(len(keys[0]) - 1, dtype=bool)
+    bad = np.zeros_like(tied)
+    for a in keys:
+        bad |= tied & (a[:-1] > a[1:])
+        tied &= a[:-1] == a[1:]
+    return int(np.argmax(bad)) + 1 if bad.any() else None
 
 
 # ------------------------------------------------------------------- checks
@@ -174,11 +299,27 @@ def write_all(models: list[tuple[DemandModel, str | Path]]) -> list[Path]:
     """Validate every model, then write them all as one unit (all directories or none)."""
     for model, out_dir in models:
         model.validate(str(out_dir))
-    dirs = [Path(d) for _, d in models]
-    with atomic_outputs(*(d / name for d in dirs for name in FILES)) as tmp:
-        for k, (model, _) in enumerate(models):
-            _write_files(model, dict(zip(FILES, tmp[k * len(FILES):(k + 1) * len(FILES)])))
-    return dirs
+    plan = [(model, Path(d), FILES + ((RECORDED_FILE,) if model.recorded is not None else ())) for model, d in models]
+    with atomic_outputs(*(d / name for _, d, names in plan for name in names)) as tmp:
+        k = 0
+        for model, _, names in plan:
+            _write_files(model, dict(zip(names, tmp[k:k + len(names)])))
+            k += len(names)
+        for model, d, _ in plan:  # a model without recorded trips keeps no older model's table beside it
+            if model.recorded is None:
+                (d / RECORDED_FILE).unlink(missing_ok=True)
+    return [d for _, d, _ in plan]
+
+
+def write_recorded(path: str | Path, rec: RecordedTrips) -> None:
+    """The table as parquet with :data:`PARQUET_SETTINGS` (validate ``rec`` first)."""
+    import polars as pl  # here: the matrices' readers never pay for it
+
+    pl.DataFrame([
+        pl.Series("day", rec.day, dtype=pl.Date),
+        *(pl.Series(c, getattr(rec, c), dtype=pl.Int32) for c in ("second", "origin", "dest", "trip_time_s")),
+        pl.Series("held_out", rec.held_out, dtype=pl.Boolean),
+    ]).write_parquet(path, **PARQUET_SETTINGS)
 
 
 def _write_files(model: DemandModel, f: dict[str, Path]) -> None:
@@ -188,6 +329,11 @@ def _write_files(model: DemandModel, f: dict[str, Path]) -> None:
         trip = np.full((model.n, model.n), np.nan)
     meta = {"schema_version": SCHEMA_VERSION, **model.info}
     meta["speed_mph"] = float(model.speed_mph)  # keeps its place when info already holds it
+    if model.recorded is not None:
+        meta[RECORDED_KEY] = model.recorded.summary()
+        write_recorded(f[RECORDED_FILE], model.recorded)
+    else:
+        meta.pop(RECORDED_KEY, None)
     write_matrix_csv(f[RATE_FILE], ids, model.rate, RATE_FMT)
     write_matrix_csv(f[INTERARRIVAL_FILE], ids, mean_interarrival(model.rate), INTERARRIVAL_FMT)
     write_matrix_csv(f[TRIP_TIME_FILE], ids, trip, TRIP_TIME_FMT)
@@ -258,3 +404,69 @@ def read(model_dir: str | Path) -> DemandModel:
         zone_ids=ids, names=names, lat=lat, lon=lon, pickups=pickups, rate=lam.astype(np.float64),
         distance=dist.astype(np.float64), travel_time=tt, speed_mph=speed, mean_trip_time=trip, info=meta,
     )
+
+
+def _recorded_entry(entry: object, path: Path) -> tuple[int, tuple[dt.date, ...], tuple[dt.date, ...], int]:
+    """(window_s, fit_days, held_out_days, trips) of model.json's ``recorded_trips`` entry."""
+    where = f"{path}: '{RECORDED_KEY}'"
+    if not isinstance(entry, dict):
+        raise UserError(f"{where} must be a JSON object")
+    window_s, trips = entry.get("window_s"), entry.get("trips")
+    for key, value, least in (("window_s", window_s, 1), ("trips", trips, 0)):
+        if not isinstance(value, int) or isinstance(value, bool) or value < least:
+            raise UserError(f"{where}.{key} must be a whole number >= {least}, got {value!r}")
+    days = []
+    for key in ("fit_days", "held_out_days"):
+        value = entry.get(key)
+        try:
+            days.append(tuple(dt.date.fromisoformat(d) for d in value))
+        except (TypeError, ValueError):
+            raise UserError(f"{where}.{key} must be a list of ISO dates, got {value!r}") from None
+    return window_s, days[0], days[1], trips
+
+
+def _read_recorded_table(path: Path) -> dict[str, np.ndarray]:
+    import polars as pl
+
+    try:
+        df = pl.read_parquet(path)
+    except Exception as exc:  # noqa: BLE001  (polars and pyarrow raise many kinds for a bad file)
+        raise UserError(f"{path}: not a readable parquet file ({str(exc).splitlines()[0] if str(exc) else exc!r})") \
+            from None
+    missing = [c for c in RECORDED_COLUMNS if c not in df.columns]
+    if missing:
+        raise UserError(f"{path}: missing column(s) {', '.join(repr(c) for c in missing)} "
+                        f"(expected {', '.join(RECORDED_COLUMNS)})")
+    out = {}
+    for c in RECORDED_COLUMNS:
+        dtype = df.schema[c]
+        want = RECORDED_DTYPES[c]
+        if not {"date": dtype == pl.Date, "boolean": dtype == pl.Boolean}.get(want, dtype.is_integer()):
+            raise UserError(f"{path}: column '{c}' is {dtype}, expected {want}")
+        if df[c].null_count():
+            raise UserError(f"{path}: column '{c}' has {df[c].null_count()} missing value(s)")
+        a = df[c].to_numpy()
+        out[c] = a.astype("M8[D]") if want == "date" else a.astype(bool if want == "boolean" else np.int64)
+    return out
+
+
+def read_recorded(model_dir: str | Path) -> RecordedTrips | None:
+    """The recorded trips of a model directory, validated; None where it has none (older models)."""
+    d = Path(model_dir)
+    if not d.is_dir():
+        raise UserError(f"{d}: demand model directory not found (run the demand stage first)")
+    path, meta_path = d / RECORDED_FILE, d / MODEL_FILE
+    meta = read_json(meta_path)
+    entry = meta.get(RECORDED_KEY) if isinstance(meta, dict) else None
+    if not path.exists():
+        if entry is None:
+            return None
+        raise UserError(f"{path}: file not found, but {meta_path} lists it (rerun the demand stage)")
+    if entry is None:
+        raise UserError(f"{meta_path}: no '{RECORDED_KEY}' entry for {path} (rerun the demand stage)")
+    window_s, fit_days, held_out_days, trips = _recorded_entry(entry, meta_path)
+    rec = RecordedTrips(**_read_recorded_table(path), window_s=window_s, fit_days=fit_days,
+                        held_out_days=held_out_days)
+    if rec.count != trips:
+        raise UserError(f"{path}: {rec.count} rows, but {meta_path} records {trips} trips (rerun the demand stage)")
+    return rec.validate(str(path), _read_zones(d / ZONES_FILE)[0])

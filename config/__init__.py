@@ -23,7 +23,7 @@ from pipeline.schema import (
     CleanParams, DataParams, FitParams, ModelParams, ZonesParams,
 )
 from reports.schema import ReportParams
-from sim.schema import EvalParams, PPOParams, RewardParams, SimParams
+from sim.schema import EvalParams, PPOParams, RayParams, RewardParams, SimParams
 
 __all__ = ["PARAMS_FILE", "Params", "load", "validate"]
 
@@ -42,6 +42,7 @@ class Params(Section):
     reward: RewardParams = RewardParams()
     eval: EvalParams = EvalParams()
     ppo: PPOParams = PPOParams()
+    ray: RayParams = RayParams()
 
     @model_validator(mode="after")
     def _across_sections(self) -> "Params":

@@ -1,4 +1,4 @@
-"""Stage ``clean``: the appendix's filters as lazy polars expressions, one streaming pass over the month.
+"""Stage ``clean``: the appendix's filters as lazy polars expressions, one streaming pass over each month.
 
 Steps, in the order of the paper's funnel (each keeps the rows of the previous):
 
@@ -22,6 +22,16 @@ Outputs: ``data/clean/trips.parquet`` (the modelling set, sorted),
 row may fail several) and ``results/clean/daily_counts.csv`` (rows passing
 ``clean`` per pickup date: the paper's histogram of trip dates).
 
+Several months (``data.months``; the download manifest lists them) are cleaned one at a time
+(:func:`run_months`): each month's file gets its own streaming pass, its window rows are
+filtered in memory and dropped before the next month is read, and its modelling-set rows are
+appended to the output (:class:`KeptSink`; a month's rows, sorted, all lie in that month, so
+the months one after the other are the sorted set). Memory is so bounded by one month's window
+rows, not by the whole input or the whole modelling set. Each month's ``in_month`` rule is its
+own month. The funnel's ``steps`` and ``rules`` are then the totals,
+``months`` lists the months and ``by_month`` holds each month's ``steps`` and ``rules``; with
+one month the funnel is as it always was (``month`` instead of those three).
+
 A step that leaves no rows (January 2019, before the congestion surcharge, loses
 every row to ``clean.congestion_surcharge``) is a :class:`~common.errors.UserError`
 naming the step, or the rule and the values it expected and found; the funnel is
@@ -34,6 +44,8 @@ import datetime as dt
 import itertools
 import sys
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Self
 
 import polars as pl
 
@@ -41,8 +53,8 @@ import config as params_mod
 from common import paths
 from common.errors import UserError, run_main
 from common.io import atomic_outputs, prepare_outputs, read_json, write_json
-from pipeline.schema import CleanParams
-from pipeline.tlc import borough_ids, origin_label, read_lookup, scan_trips
+from pipeline.schema import CleanParams, month_label
+from pipeline.tlc import borough_ids, manifest_months, origin_label, read_lookup, scan_trips, trips_names
 
 STEPS = ("raw", "window", "manhattan", "clean", "before_holiday", "weekdays")
 OUTPUT_COLUMNS = (
@@ -78,8 +90,8 @@ def _in_cents(col: str, allowed: list[float]) -> pl.Expr:
     return _cents(col).is_in([round(a * 100) for a in allowed])
 
 
-def rule_specs(p: CleanParams, year: int, month: int) -> dict[str, Rule]:
-    """The named cleaning rules (the module docstring's list)."""
+def rule_specs(p: CleanParams, year: int, month: int, month_param: str = "data.year/data.month") -> dict[str, Rule]:
+    """The named cleaning rules (the module docstring's list); ``month_param`` names the month's parameter."""
     trip_s = (pl.col("tpep_dropoff_datetime") - pl.col("tpep_pickup_datetime")).dt.total_seconds()
     month_start = dt.datetime(year, month, 1)
     month_end = dt.datetime(year + month // 12, month % 12 + 1, 1)
@@ -102,7 +114,7 @@ def rule_specs(p: CleanParams, year: int, month: int) -> dict[str, Rule]:
         **{name: Rule(_in_cents(name, allowed), f"clean.{name}", f"{name} in {allowed}", col(name))
            for name, allowed in (("mta_tax", p.mta_tax), ("improvement_surcharge", p.improvement_surcharge),
                                  ("congestion_surcharge", p.congestion_surcharge))},
-        "in_month": Rule((pickup >= month_start) & (pickup < month_end), "data.year/data.month",
+        "in_month": Rule((pickup >= month_start) & (pickup < month_end), month_param,
                          f"tpep_pickup_datetime in {year}-{month:02d}", pickup.dt.strftime("%Y-%m")),
     }
 
@@ -130,33 +142,98 @@ def step_masks(p: CleanParams, zone_ids: list[int], year: int, month: int) -> di
     return masks
 
 
-def run(p: CleanParams, borough: str, trips_path, lookup_path, year: int, month: int,
-        trips_label: str | None = None, lookup_label: str | None = None):
-    """Apply the filters; return (modelling-set frame, funnel dict, daily counts frame).
+SORT_KEYS = ["pickup", "PULocationID", "DOLocationID", "dropoff", "trip_distance"]  # of the modelling set
 
-    Messages name the files by their labels (default: the paths). A step that
-    leaves no rows raises :class:`EmptyStep`, which carries the funnel.
+
+class KeptSink:
+    """Writes the modelling set to ``path`` month by month, as :func:`run_months` makes it.
+
+    One month is written as the stage always wrote it (``DataFrame.write_parquet``, zstd, with
+    statistics; so the one-month file is byte for byte what it was); several are appended to one
+    parquet file (pyarrow's writer, zstd, with statistics), each month's rows as they come, so
+    only one month's rows are in memory. Nothing is written if the block fails.
     """
-    trips_label, lookup_label = trips_label or str(trips_path), lookup_label or str(lookup_path)
-    lookup = read_lookup(lookup_path, lookup_label)
-    zone_ids = borough_ids(lookup, borough, lookup_label)
-    lf = scan_trips(trips_path, trips_label)
-    masks = step_masks(p, zone_ids, year, month)
-    rule_exprs = rules(p, year, month)
-    entering_clean = masks["manhattan"]
 
-    # One streaming pass over the month keeps only the window's rows (about 4%: the
-    # reader decodes the other columns for those rows only); the rest is in memory.
+    def __init__(self, path: Path):
+        self.path, self.pending, self.writer, self.rows = Path(path), None, None, 0
+
+    def __call__(self, frame: pl.DataFrame) -> None:
+        self.rows += frame.height
+        if self.pending is None and self.writer is None:
+            self.pending = frame
+            return
+        import pyarrow.parquet as pq
+
+        if self.writer is None:
+            first = self.pending.to_arrow()
+            self.writer = pq.ParquetWriter(self.path, first.schema, compression="zstd", write_statistics=True)
+            self.writer.write_table(first)
+            self.pending = None
+        self.writer.write_table(frame.to_arrow())
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if self.writer is not None:
+            self.writer.close()
+        elif self.pending is not None and exc_type is None:
+            self.pending.write_parquet(self.path, compression="zstd", statistics=True)
+        self.pending = None
+
+
+@dataclass(frozen=True)
+class MonthFile:
+    """One month's trips file: its month, where it is, and how messages name it."""
+
+    year: int
+    month: int
+    path: Path
+    label: str
+
+    @property
+    def name(self) -> str:
+        return month_label(self.year, self.month)
+
+
+@dataclass
+class MonthResult:
+    """What :func:`clean_month` keeps of one month: the modelling-set rows, its funnel counts, its daily
+    counts, and why a step left no rows (None if every step kept some)."""
+
+    kept: pl.DataFrame | None  # sorted (None once given to a sink)
+    steps: list[dict]
+    rules: list[dict]
+    daily: pl.DataFrame
+    empty: str | None
+
+
+def window_rows(lf: pl.LazyFrame, window: pl.Expr, label: str) -> tuple[int, pl.DataFrame]:
+    """One streaming pass over a month's file: its row count, and its rows in the window (about 4%).
+
+    The reader decodes the other columns for the window's rows only; the rest of the stage works
+    on these rows in memory, so a month's window rows are what bounds the stage's memory.
+    """
     try:
         # Without common-subplan elimination: it would cache the shared scan-and-rename whole, every
         # row of the month in memory (770 MiB peak on the sample month instead of 160; benchmarks/).
-        raw, window = pl.collect_all([lf.select(pl.len()), lf.filter(masks["window"])], engine="streaming",
-                                     optimizations=pl.QueryOptFlags(comm_subplan_elim=False))
+        raw, rows = pl.collect_all([lf.select(pl.len()), lf.filter(window)], engine="streaming",
+                                   optimizations=pl.QueryOptFlags(comm_subplan_elim=False))
     except pl.exceptions.PolarsError as exc:
-        raise UserError(f"{trips_label}: could not be read: {exc}") from None
+        raise UserError(f"{label}: could not be read: {exc}") from None
+    return int(raw.item()), rows
+
+
+def clean_month(p: CleanParams, zone_ids: list[int], f: MonthFile, borough: str, lookup_label: str,
+                month_param: str = "data.year/data.month") -> MonthResult:
+    """The funnel of one month's file: read its window rows (:func:`window_rows`), apply the steps."""
+    masks = step_masks(p, zone_ids, f.year, f.month)
+    rule_exprs = rules(p, f.year, f.month)
+    entering_clean = masks["manhattan"]
+    raw, window = window_rows(scan_trips(f.path, f.label), masks["window"], f.label)
     lf = window.lazy()
     counts_q = lf.select(
-        pl.lit(raw.item(), dtype=pl.Int64).alias("raw"),
+        pl.lit(raw, dtype=pl.Int64).alias("raw"),
         *(m.sum().alias(name) for name, m in masks.items() if name != "raw"),
         *((entering_clean & ~r).sum().alias(f"rule:{name}") for name, r in rule_exprs.items()),
     )
@@ -178,21 +255,71 @@ def run(p: CleanParams, borough: str, trips_path, lookup_path, year: int, month:
         (pickup.dt.weekday() - 1).cast(pl.Int8).alias("day_of_week"),
     )
     counts, daily, kept = pl.collect_all([counts_q, daily_q, kept_q])
-
+    kept = kept.sort(SORT_KEYS)
     row = counts.row(0, named=True)
-    funnel = {
-        "steps": [{"name": name, "rows": int(row[name])} for name in STEPS],
-        "rules": [{"name": name, "failed": int(row[f"rule:{name}"])} for name in rule_exprs],
-        "month": f"{year}-{month:02d}",
-        "borough": borough,
-        "window": list(p.window),
-        "weekdays": list(p.weekdays),
-        "holiday_cutoff": p.holiday_cutoff,
-    }
-    empty = _empty_step_reason(funnel, lf, entering_clean, p, borough, lookup_label, year, month)
-    if empty:
-        raise EmptyStep(f"{trips_label}: {empty}", funnel)
-    kept = kept.sort(["pickup", "PULocationID", "DOLocationID", "dropoff", "trip_distance"])
+    steps = [{"name": name, "rows": int(row[name])} for name in STEPS]
+    failed = [{"name": name, "failed": int(row[f"rule:{name}"])} for name in rule_exprs]
+    empty = _empty_step_reason({"steps": steps, "rules": failed}, lf, entering_clean, p, borough, lookup_label,
+                               f.year, f.month, month_param)
+    return MonthResult(kept, steps, failed, daily, empty)
+
+
+def run(p: CleanParams, borough: str, trips_path, lookup_path, year: int, month: int,
+        trips_label: str | None = None, lookup_label: str | None = None):
+    """Apply the filters to one month's file; return (modelling-set frame, funnel dict, daily counts frame).
+
+    Messages name the files by their labels (default: the paths). A step that
+    leaves no rows raises :class:`EmptyStep`, which carries the funnel.
+    """
+    f = MonthFile(year, month, Path(trips_path), trips_label or str(trips_path))
+    return run_months(p, borough, [f], lookup_path, lookup_label)
+
+
+def run_months(p: CleanParams, borough: str, files: list[MonthFile], lookup_path, lookup_label: str | None = None,
+               sink: KeptSink | None = None):
+    """:func:`run` over several months' files, one month at a time: (modelling set, funnel, daily counts).
+
+    Each month goes through :func:`clean_month` on its own, so the stage holds one month's window
+    rows at a time; ``files`` are in month order. Each month's modelling-set rows are sorted and
+    lie in their month (the ``in_month`` rule), so the months' rows one after the other are the
+    sorted modelling set: given a ``sink``, each month's rows go to it as soon as they are made
+    and are not kept (the modelling set returned is then None), so memory holds one month's
+    rows, not all of them; without one they are concatenated. The funnel of one month is the
+    one-month funnel of the module docstring; of several, its ``steps`` and ``rules`` are the
+    totals and ``by_month`` has each month's. A step that leaves no rows in any month raises
+    :class:`EmptyStep` naming that month's file (the first such), after every month is counted,
+    so the funnel is complete.
+    """
+    lookup_label = lookup_label or str(lookup_path)
+    lookup = read_lookup(lookup_path, lookup_label)
+    zone_ids = borough_ids(lookup, borough, lookup_label)
+    month_param = "data.year/data.month" if len(files) == 1 else "data.months"
+    results = []
+    for f in files:
+        r = clean_month(p, zone_ids, f, borough, lookup_label, month_param)
+        if sink is not None:
+            sink(r.kept)
+            r.kept = None
+        results.append(r)
+    meta = {"borough": borough, "window": list(p.window), "weekdays": list(p.weekdays),
+            "holiday_cutoff": p.holiday_cutoff}
+    if len(files) == 1:
+        (r,) = results
+        funnel = {"steps": r.steps, "rules": r.rules, "month": files[0].name, **meta}
+    else:
+        funnel = {
+            "steps": _total(r.steps for r in results), "rules": _total(r.rules for r in results),
+            "months": [f.name for f in files],
+            "by_month": [{"month": f.name, "steps": r.steps, "rules": r.rules} for f, r in zip(files, results)],
+            **meta,
+        }
+    for f, r in zip(files, results):
+        if r.empty:
+            raise EmptyStep(f"{f.label}: {r.empty}", funnel)
+    kept = None
+    if sink is None:
+        kept = results[0].kept if len(results) == 1 else pl.concat([r.kept for r in results])
+    daily = results[0].daily if len(results) == 1 else pl.concat([r.daily for r in results]).sort("date")
     daily = daily.with_columns(
         (pl.col("date").dt.weekday() - 1).cast(pl.Int8).alias("day_of_week"),
         (pl.col("date") < dt.date.fromisoformat(p.holiday_cutoff)).alias("before_holiday"),
@@ -200,8 +327,16 @@ def run(p: CleanParams, borough: str, trips_path, lookup_path, year: int, month:
     return kept, funnel, daily
 
 
+def _total(parts) -> list[dict]:
+    """The sum over months of lists of ``{"name", <count>}`` in the same order."""
+    parts = list(parts)
+    key = next(k for k in parts[0][0] if k != "name")
+    return [{"name": items[0]["name"], key: sum(i[key] for i in items)} for items in zip(*parts)]
+
+
 def _empty_step_reason(funnel: dict, window: pl.LazyFrame, entering_clean: pl.Expr, p: CleanParams,
-                       borough: str, lookup_label: str, year: int, month: int) -> str | None:
+                       borough: str, lookup_label: str, year: int, month: int,
+                       month_param: str = "data.year/data.month") -> str | None:
     """Why the first step that left no rows did, naming its parameter; None if every step kept some."""
     steps = funnel["steps"]
     if steps[0]["rows"] == 0:
@@ -211,7 +346,7 @@ def _empty_step_reason(funnel: dict, window: pl.LazyFrame, entering_clean: pl.Ex
         return None
     head = f"no rows left after step '{step['name']}' ({prev['rows']} rows entered it)"
     if step["name"] == "clean":
-        return f"{head}: {_clean_reason(funnel, window, entering_clean, p, year, month)}"
+        return f"{head}: {_clean_reason(funnel, window, entering_clean, p, year, month, month_param)}"
     why = {
         "window": f"no pickup time of day in clean.window {list(p.window)} (start inclusive, end exclusive)",
         "manhattan": f"no trip with pickup and dropoff both in borough '{borough}' (param borough; zones of "
@@ -219,13 +354,14 @@ def _empty_step_reason(funnel: dict, window: pl.LazyFrame, entering_clean: pl.Ex
         "before_holiday": f"no pickup before clean.holiday_cutoff {p.holiday_cutoff}",
         "weekdays": f"no pickup on clean.weekdays {list(p.weekdays)} (Monday = 0)",
     }[step["name"]]
-    return f"{head}: {why}; check that the file is the month {year}-{month:02d} (data.year, data.month)"
+    where = "data.year, data.month" if month_param == "data.year/data.month" else month_param
+    return f"{head}: {why}; check that the file is the month {year}-{month:02d} ({where})"
 
 
 def _clean_reason(funnel: dict, window: pl.LazyFrame, entering: pl.Expr, p: CleanParams, year: int,
-                  month: int) -> str:
+                  month: int, month_param: str = "data.year/data.month") -> str:
     """The rule(s) that removed the last rows entering ``clean``, with the values they expected and found."""
-    specs = rule_specs(p, year, month)
+    specs = rule_specs(p, year, month, month_param)
     failed = {r["name"]: r["failed"] for r in funnel["rules"]}
     entered = next(s["rows"] for s in funnel["steps"] if s["name"] == "manhattan")
     every = [name for name, n in failed.items() if n == entered]
@@ -269,27 +405,45 @@ def write_funnel_only(funnel: dict) -> None:
         write_json(t_funnel, funnel)
 
 
+def month_files(manifest: dict) -> list[MonthFile]:
+    """The months' trips files of data/raw, as the download manifest lists them (:func:`pipeline.tlc.trips_names`)."""
+    months = manifest_months(manifest)
+    out = []
+    for (year, month), name in zip(months, trips_names(months)):
+        path = paths.RAW_DIR / name
+        out.append(MonthFile(year, month, path, origin_label(path, manifest)))
+    return out
+
+
 def main(argv: list[str] | None = None) -> None:
     params = params_mod.load()
     manifest = read_json(paths.RAW_MANIFEST)
     outputs = (paths.CLEAN_TRIPS, paths.FUNNEL, paths.DAILY_COUNTS)
     prepare_outputs(*outputs)  # completes a killed run's replacement first: the funnel-only write must not mix
     try:
-        kept, funnel, daily = run(
-            params.clean, params.borough, paths.RAW_TRIPS, paths.RAW_LOOKUP,
-            manifest["year"], manifest["month"],
-            trips_label=origin_label(paths.RAW_TRIPS, manifest),
-            lookup_label=origin_label(paths.RAW_LOOKUP, manifest),
-        )
-    except EmptyStep as exc:
+        with atomic_outputs(*outputs) as (t_trips, t_funnel, t_daily):
+            with KeptSink(t_trips) as sink:  # the modelling set written month by month
+                _, funnel, daily = run_months(
+                    params.clean, params.borough, month_files(manifest), paths.RAW_LOOKUP,
+                    lookup_label=origin_label(paths.RAW_LOOKUP, manifest), sink=sink,
+                )
+            write_json(t_funnel, funnel)
+            daily.write_csv(t_daily)
+    except EmptyStep as exc:  # nothing of the block was kept; the funnel alone is written, as the diagnosis
         write_funnel_only(exc.funnel)
         raise UserError(f"{exc}; funnel written to {paths.FUNNEL}") from None
-    with atomic_outputs(*outputs) as (t_trips, t_funnel, t_daily):
-        kept.write_parquet(t_trips, compression="zstd", statistics=True)
-        write_json(t_funnel, funnel)
-        daily.write_csv(t_daily)
-    for s in funnel["steps"]:
-        print(f"{s['name']:>15}: {s['rows']:>10,}", file=sys.stderr)
+    print(funnel_table(funnel), file=sys.stderr)
+
+
+def funnel_table(funnel: dict) -> str:
+    """The funnel as text: rows after each step, per month and in total when there are several."""
+    parts = funnel.get("by_month", [])
+    head = "".join(f"{m['month']:>11}" for m in parts) + (f"{'total':>11}" if parts else "")
+    lines = [f"{'':>15}  {head}"] if parts else []
+    for i, s in enumerate(funnel["steps"]):
+        per = "".join(f"{m['steps'][i]['rows']:>11,}" for m in parts)
+        lines.append(f"{s['name']:>15}: {per}{s['rows']:>{11 if parts else 10},}")
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

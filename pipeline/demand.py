@@ -27,6 +27,16 @@ and ``data/model_alt/``, the same demand on the other distance reading
 so that the evaluation can show what the paper's swapped distances change.
 ``model.json``               provenance: source, month, window, days, units, counts,
                              the handling of empty pairs and input checksums
+``recorded_trips.parquet``   the trips themselves, for replaying recorded days
+                             (``eval.arrivals: replay``, :mod:`sim.replay`): every clean
+                             weekday window trip between two different selected zones, its
+                             day, its pickup second since the window start, origin, destination,
+                             recorded trip time and whether its day is held out (the split of
+                             :mod:`pipeline.holdout`: the first ``fit.holdout_fit_days`` weekdays
+                             are fitted, the rest held out); ``model.json`` gets its entry
+                             ``recorded_trips`` (the days of the split and the trip counts).
+                             Nothing else changes with it. On the sample city these trips are
+                             synthetic (the sample city's), on ``data.source`` tlc or local real.
 
 OD pairs with no observed trip get lambda_ij = 0: a pair never seen in D weekday
 windows has a rate too small to matter, and inventing one would be a guess.
@@ -37,6 +47,7 @@ the paper's model. Travel times off the diagonal are at least one second.
 from __future__ import annotations
 
 import dataclasses
+import datetime as dt
 import sys
 
 import numpy as np
@@ -44,10 +55,12 @@ import polars as pl
 
 import config as params_mod
 from common import demand_model, paths
-from common.demand_model import DemandModel
+from common.demand_model import DemandModel, RecordedTrips
 from common.errors import UserError, run_main
 from common.io import read_json, sha256_file
+from pipeline.fit import window_times
 from pipeline.geo import distance_matrix_miles, paper_distance_miles
+from pipeline.holdout import split_days
 from pipeline.schema import ModelParams
 
 EPISODE_S = 36_000  # the paper's 10-hour test episode (Section 5.2), for the expected-arrivals figure
@@ -163,6 +176,24 @@ def build(trips: pl.DataFrame, zones: pl.DataFrame, selection: dict, p: ModelPar
     )
 
 
+def recorded_trips(trips: pl.DataFrame, selection: dict, fit_days: int) -> RecordedTrips:
+    """The trips between two different selected zones as recorded, each day fit or held out."""
+    ids = sorted(selection["zones"])
+    days = [dt.date.fromisoformat(d) for d in selection["days"]]
+    fit, held = split_days(days, fit_days)
+    pu, do = pl.col("PULocationID"), pl.col("DOLocationID")
+    table = (
+        window_times(trips.filter(pu.is_in(ids) & do.is_in(ids) & (pu != do)), selection["window"])
+        .select(pl.col("date").alias("day"), pl.col("t_s").alias("second"), pu.alias("origin"), do.alias("dest"),
+                pl.col("trip_time_s"))
+        .sort(*demand_model.RECORDED_SORT)
+    )
+    cols = {c: table[c].to_numpy().astype(np.int64) for c in ("second", "origin", "dest", "trip_time_s")}
+    day = table["day"].to_numpy().astype("M8[D]")
+    return RecordedTrips(day=day, **cols, held_out=np.isin(day, np.array(held, dtype="M8[D]")),
+                         window_s=int(selection["window_s"]), fit_days=tuple(fit), held_out_days=tuple(held))
+
+
 def main() -> None:
     params = params_mod.load()
     manifest = read_json(paths.RAW_MANIFEST)
@@ -173,6 +204,8 @@ def main() -> None:
     provenance = {
         "source": manifest.get("source"),
         "month": f"{manifest['year']}-{manifest['month']:02d}",
+        # several months (data.months): all of them; absent for one month, which keeps its bytes
+        **({"months": list(manifest["months"])} if manifest.get("months") else {}),
         "inputs": {
             str(paths.CLEAN_TRIPS): sha256_file(paths.CLEAN_TRIPS),
             str(paths.ZONES_TABLE): sha256_file(paths.ZONES_TABLE),
@@ -180,13 +213,15 @@ def main() -> None:
             "raw": {f["name"]: f["sha256"] for f in manifest.get("files", [])},
         },
     }
-    model = dataclasses.replace(model, info={**provenance, **model.info})
+    recorded = recorded_trips(trips, selection, params.fit.holdout_fit_days)
+    model = dataclasses.replace(model, info={**provenance, **model.info}, recorded=recorded)
     # Both readings of the network as one unit: never a new model beside a stale other reading.
     demand_model.write_all([(model, paths.MODEL_DIR), (other_network(model, params.model), paths.MODEL_ALT_DIR)])
     info = model.info
     print(
         f"{model.n} zones, {info['trips_between_zones']:,} trips over {len(info['days'])} days: "
-        f"{info['expected_arrivals_per_10h']:,} expected arrivals per 10 h",
+        f"{info['expected_arrivals_per_10h']:,} expected arrivals per 10 h; recorded: "
+        f"{int(recorded.held_out.sum()):,} trips on {len(recorded.held_out_days)} held-out days",
         file=sys.stderr,
     )
 

@@ -1,4 +1,4 @@
-"""Stage ``download``: put one month of trips and the taxi zones in ``data/raw/``.
+"""Stage ``download``: put the month(s) of trips and the taxi zones in ``data/raw/``.
 
 ``data.source`` in params.yaml picks where they come from; every source writes
 the same four files, so later stages cannot tell them apart:
@@ -8,6 +8,12 @@ the same four files, so later stages cannot tell them apart:
 * ``taxi_zone_lookup.csv`` LocationID, Borough, Zone, service_zone
 * ``manifest.json``        source, month, and name/bytes/sha256/origin of each file
 
+The month is ``data.year``/``data.month``, or each month of ``data.months``: with several,
+``trips.parquet`` is a directory of one file per month (``trips.parquet/2019-10.parquet``, ...;
+:func:`pipeline.tlc.trips_names`) and the manifest lists them (``months``; its ``year`` and
+``month`` are then the first month's). One month in ``data.months`` is the same run as
+``data.year``/``data.month`` set to it, byte for byte.
+
 Sources:
 
 * ``sample`` (default, offline): the sample city of :mod:`pipeline.samplecity`,
@@ -15,8 +21,8 @@ Sources:
 * ``tlc``: the TLC's published files, from the URL templates in ``data.urls``
   (see :mod:`pipeline.http` for retries and resume; partial downloads are kept
   in ``data/cache/`` so an interrupted run continues where it stopped);
-* ``local``: files already on disk, named by ``data.local.*``; a ``.shp`` is
-  zipped deterministically with its sidecars.
+* ``local``: files already on disk, named by ``data.local.*`` (``data.local.trips``: one
+  file per month, a list for several); a ``.shp`` is zipped deterministically with its sidecars.
 
 The whole directory is written through one :func:`~common.io.atomic_outputs`,
 so a failure leaves the previous ``data/raw`` (or none) untouched. Identical
@@ -38,8 +44,9 @@ from common.errors import UserError, run_main
 from common.io import atomic_outputs, sha256_file, write_json
 from config import PARAMS_FILE, Params, load
 from common.paths import CACHE_DIR, RAW_DIR, RAW_LOOKUP, RAW_MANIFEST, RAW_TRIPS, RAW_ZONES
-from pipeline.samplecity import generate
-from pipeline.tlc import SOURCE_KEYS, check_parquet, read_lookup
+from pipeline.samplecity import generate, generate_months
+from pipeline.schema import month_label
+from pipeline.tlc import SOURCE_KEYS, check_parquet, read_lookup, trips_names
 
 
 TRIPS, ZONES, LOOKUP = RAW_TRIPS.name, RAW_ZONES.name, RAW_LOOKUP.name
@@ -101,9 +108,19 @@ def check_lookup(path: Path, label: str) -> None:
 CHECKS = {TRIPS: check_trips, ZONES: check_zones_zip, LOOKUP: check_lookup}
 
 
-def _file_entry(file: Path, **origin: object) -> dict:
-    """Manifest entry of an output file, plus where it came from (url, path, ...)."""
-    return {"name": file.name, "bytes": file.stat().st_size, "sha256": sha256_file(file), **origin}
+def _check(name: str, path: Path, label: str) -> None:
+    """The check of a data/raw file by its name (a month's ``trips.parquet/YYYY-MM.parquet`` is a trips file)."""
+    CHECKS[name.split("/")[0]](path, label)
+
+
+def _file_entry(file: Path, name: str | None = None, **origin: object) -> dict:
+    """Manifest entry of an output file (``name``: its path in data/raw, default its file name), plus
+    where it came from (url, path, ...)."""
+    return {"name": name or file.name, "bytes": file.stat().st_size, "sha256": sha256_file(file), **origin}
+
+
+def _months(params: Params) -> list[tuple[int, int]]:
+    return params.data.month_list
 
 
 # ----------------------------------------------------------------------- sample
@@ -127,43 +144,55 @@ def _relative(obj: object, tmp: Path, raw_dir: Path) -> object:
 
 
 def from_sample(params: Params, out: Path, raw_dir: Path) -> dict:
-    """Generate the sample city into ``out``; return the manifest entries."""
+    """Generate the sample city into ``out`` (each month of ``data.months``); return the manifest entries."""
     d = params.data
-    facts = generate(out, rows=d.sample_rows, seed=params.seed, year=d.year, month=d.month)
+    months = _months(params)
+    if len(months) == 1:
+        (year, month), = months
+        facts = generate(out, rows=d.sample_rows, seed=params.seed, year=year, month=month)
+    else:
+        facts = generate_months(out, rows=d.sample_rows, seed=params.seed, months=months, trips_dir=TRIPS)
     files = []
-    for name in (TRIPS, ZONES, LOOKUP):
+    for name in (*trips_names(months), ZONES, LOOKUP):
         path = out / name
         label = f"pipeline.samplecity output {name}"
         if not path.is_file():
             raise UserError(f"{label}: the generator did not write it")
-        CHECKS[name](path, label)
-        files.append(_file_entry(path, generator="pipeline.samplecity"))
+        _check(name, path, label)
+        files.append(_file_entry(path, name, generator="pipeline.samplecity"))
     return {"seed": params.seed, "rows": d.sample_rows, "files": files,
             "generator": _relative(facts if facts is not None else {}, out, raw_dir)}
 
 
 # -------------------------------------------------------------------------- tlc
 def tlc_urls(params: Params) -> dict[str, str]:
-    """File name in data/raw -> URL, for ``data.year``/``data.month``."""
-    u, d = params.data.urls, params.data
-    return {TRIPS: u.trips.format(year=d.year, month=d.month), ZONES: u.zones, LOOKUP: u.lookup}
+    """File name in data/raw -> URL: the trips of each month (``data.months``, or ``data.year``/``data.month``)
+    from the ``data.urls.trips`` template, then the zones and the lookup."""
+    u = params.data.urls
+    months = _months(params)
+    trips = {name: u.trips.format(year=y, month=m) for name, (y, m) in zip(trips_names(months), months)}
+    return {**trips, ZONES: u.zones, LOOKUP: u.lookup}
 
 
 URL_PARAM = {name: f"data.urls.{key}" for name, key in SOURCE_KEYS.items()}  # as later stages' messages say
 
 
 def from_tlc(params: Params, out: Path, cache_dir: Path, **http_kw) -> dict:
-    """Download the three files into ``out``; return the manifest entries."""
+    """Download the files (the trips of each month, the zones, the lookup) into ``out``; return the
+    manifest entries."""
     settings = http.Settings.of(params.data.http)
     urls = tlc_urls(params)
-    # Small files first: if one of them fails, the big trips file is not yet
+    months = dict(zip(trips_names(_months(params)), _months(params)))
+    param = "data.months" if params.data.months else "data.year/data.month"
+    # Small files first: if one of them fails, the big trips files are not yet
     # downloaded and thrown away with the atomic output.
-    for name in (LOOKUP, ZONES, TRIPS):
+    for name in (LOOKUP, ZONES, *months):
         url = urls[name]
-        label = f"{URL_PARAM[name]} ({url})"
+        key = name.split("/")[0]
+        label = f"{URL_PARAM[key]} ({url})"
         try:
             http.download(url, out / name, cache_dir=cache_dir, settings=settings,
-                          check=lambda p, name=name, label=label: CHECKS[name](p, label), **http_kw)
+                          check=lambda p, key=key, label=label: CHECKS[key](p, label), **http_kw)
         except http.NetworkUnreachable as exc:
             raise UserError(
                 f"{exc}. data.source=tlc needs the internet; to run offline set data.source=sample "
@@ -172,11 +201,10 @@ def from_tlc(params: Params, out: Path, cache_dir: Path, **http_kw) -> dict:
             ) from None
         except http.HttpStatusError as exc:
             hint = ""
-            if exc.status == 404 and name == TRIPS:
-                month = f"{params.data.year}-{params.data.month:02d}"
-                hint = f" (is {month} published? check data.year/data.month)"
-            raise UserError(f"{URL_PARAM[name]}: {exc}{hint}") from None
-    return {"files": [_file_entry(out / n, url=urls[n]) for n in (TRIPS, ZONES, LOOKUP)]}
+            if exc.status == 404 and name in months:
+                hint = f" (is {month_label(*months[name])} published? check {param})"
+            raise UserError(f"{URL_PARAM[key]}: {exc}{hint}") from None
+    return {"files": [_file_entry(out / n, n, url=urls[n]) for n in (*months, ZONES, LOOKUP)]}
 
 
 # ------------------------------------------------------------------------ local
@@ -224,15 +252,27 @@ def zip_shapefile(shp: Path, dest: Path, param: str = "shapefile") -> list[str]:
 
 
 def from_local(params: Params, out: Path) -> dict:
-    """Validate and copy the files named in ``data.local``; return the manifest entries."""
+    """Validate and copy the files named in ``data.local``; return the manifest entries.
+
+    ``data.local.trips`` is one file per month, in the order of ``data.months`` (the schema checks
+    the count): one path, or a list.
+    """
     loc = params.data.local
-    trips = _local_path(loc.trips, "data.local.trips", "trips parquet")
-    check_trips(trips, f"data.local.trips ({trips})")
+    listed = loc.trips if isinstance(loc.trips, list) else [loc.trips]
+    names = trips_names(_months(params))
+    trips = []
+    for i, value in enumerate(listed):
+        param = f"data.local.trips[{i}]" if isinstance(loc.trips, list) else "data.local.trips"
+        path = _local_path(value, param, "trips parquet")
+        check_trips(path, f"{param} ({path})")
+        trips.append(path)
     zones = _local_path(loc.zones, "data.local.zones", "zone shapefile or zip")
     lookup = _local_path(loc.lookup, "data.local.lookup", "zone lookup CSV")
     check_lookup(lookup, f"data.local.lookup ({lookup})")
 
-    shutil.copyfile(trips, out / TRIPS)
+    for name, path in zip(names, trips):
+        (out / name).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(path, out / name)
     zone_entry: dict = {"path": loc.zones}
     if zones.suffix.lower() == ".shp":
         zone_entry["members"] = zip_shapefile(zones, out / ZONES, f"data.local.zones ({zones})")
@@ -243,7 +283,7 @@ def from_local(params: Params, out: Path) -> dict:
         raise UserError(f"data.local.zones: expected a shapefile (.shp) or a zip of one, got {zones}")
     shutil.copyfile(lookup, out / LOOKUP)
     return {"files": [
-        _file_entry(out / TRIPS, path=loc.trips),
+        *(_file_entry(out / name, name, path=value) for name, value in zip(names, listed)),
         {**_file_entry(out / ZONES), **zone_entry},
         _file_entry(out / LOOKUP, path=loc.lookup),
     ]}
@@ -256,9 +296,13 @@ def run(params: Params, *, raw_dir: Path = RAW_DIR, cache_dir: Path = CACHE_DIR,
     ``http_kw`` goes to :func:`pipeline.http.download` (tests pass ``sleep``).
     """
     d = params.data
+    months = _months(params)
     with atomic_outputs(raw_dir) as (tmp,):
         tmp.mkdir()
-        head = {"source": d.source, "year": d.year, "month": d.month}
+        (year, month) = months[0]
+        head = {"source": d.source, "year": year, "month": month}
+        if len(months) > 1:
+            head["months"] = [month_label(y, m) for y, m in months]
         if d.source == "sample":
             body = from_sample(params, tmp, raw_dir)
         elif d.source == "tlc":
@@ -272,7 +316,8 @@ def run(params: Params, *, raw_dir: Path = RAW_DIR, cache_dir: Path = CACHE_DIR,
 
 def _summary(manifest: dict, raw_dir: Path) -> str:
     sizes = ", ".join(f"{f['name']} {f['bytes'] / 2**20:.1f} MiB" for f in manifest["files"])
-    month = f"{manifest['year']}-{manifest['month']:02d}"
+    months = manifest.get("months") or [month_label(manifest["year"], manifest["month"])]
+    month = months[0] if len(months) == 1 else f"{months[0]} to {months[-1]} ({len(months)} months)"
     return f"download: wrote {raw_dir} from {manifest['source']} {month}: {sizes}"
 
 

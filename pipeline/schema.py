@@ -7,6 +7,7 @@ the whole ``params.yaml``.
 from __future__ import annotations
 
 import datetime as dt
+import re
 from typing import Annotated, Literal
 
 from pydantic import Field, field_validator, model_validator
@@ -45,19 +46,82 @@ class UrlParams(Section):
 
 
 class LocalParams(Section):
-    trips: str | None = None
+    trips: str | list[str] | None = None  # one parquet, or one per month of data.months (in its order)
     zones: str | None = None
     lookup: str | None = None
+
+    @field_validator("trips")
+    @classmethod
+    def _trips(cls, v: str | list[str] | None) -> str | list[str] | None:
+        if isinstance(v, list) and not v:
+            raise ValueError("expected a path or a non-empty list of paths (one per month of data.months)")
+        return v
+
+
+MONTH_RE = re.compile(r"^(\d{4})-(\d{2})$")
+MONTH_RANGE = ".."  # "2019-10..2019-12": every month from the first to the last, both included
+FIRST_YEAR, LAST_YEAR = 2009, 2100  # the TLC's yellow-trip files start in January 2009
+
+
+def parse_month(text: object) -> tuple[int, int]:
+    """``"YYYY-MM"`` -> (year, month); ValueError naming what is wrong."""
+    m = MONTH_RE.match(text) if isinstance(text, str) else None
+    if m is None:
+        raise ValueError(f"expected months as \"YYYY-MM\" strings, got {text!r}")
+    year, month = int(m[1]), int(m[2])
+    if not 1 <= month <= 12:
+        raise ValueError(f"month {text!r} is not a month (MM is 01 to 12)")
+    if not FIRST_YEAR <= year <= LAST_YEAR:
+        raise ValueError(f"month {text!r} is outside {FIRST_YEAR}-{LAST_YEAR}")
+    return year, month
+
+
+def month_label(year: int, month: int) -> str:
+    return f"{year:04d}-{month:02d}"
+
+
+def _month_range(text: str) -> list[str]:
+    first, last = (parse_month(x.strip()) for x in text.split(MONTH_RANGE, 1))
+    if first > last:
+        raise ValueError(f"range {text!r} ends before it starts")
+    out, (y, m) = [], first
+    while (y, m) <= last:
+        out.append(month_label(y, m))
+        y, m = (y + 1, 1) if m == 12 else (y, m + 1)
+    return out
 
 
 class DataParams(Section):
     source: Literal["sample", "tlc", "local"] = "sample"
     year: Annotated[int, Field(ge=2009, le=2100)] = 2019
     month: Annotated[int, Field(ge=1, le=12)] = 12
-    sample_rows: Annotated[int, Field(ge=10_000, le=50_000_000)] = 6_896_317
+    # null: the one month data.year/data.month. Else a list of "YYYY-MM" (sorted here), or the range
+    # "YYYY-MM..YYYY-MM"; data.year/data.month are then not used.
+    months: list[str] | None = None
+    sample_rows: Annotated[int, Field(ge=10_000, le=50_000_000)] = 6_896_317  # per month
     urls: UrlParams
     http: HttpParams = HttpParams()
     local: LocalParams = LocalParams()
+
+    @field_validator("months", mode="before")
+    @classmethod
+    def _months(cls, v: object) -> object:
+        if v is None:
+            return v
+        if isinstance(v, str) and MONTH_RANGE in v:
+            return _month_range(v)
+        if not isinstance(v, list) or not v:
+            raise ValueError(f"expected null, a non-empty list of \"YYYY-MM\" months or a range "
+                             f"\"YYYY-MM..YYYY-MM\", got {v!r}")
+        parsed = [parse_month(x) for x in v]
+        if dupes := sorted({month_label(*p) for p in parsed if parsed.count(p) > 1}):
+            raise ValueError(f"lists {', '.join(dupes)} more than once; expected distinct months")
+        return [month_label(*p) for p in sorted(parsed)]
+
+    @property
+    def month_list(self) -> list[tuple[int, int]]:
+        """The months to read, in order: ``months``, or the one month ``year``/``month``."""
+        return [parse_month(m) for m in self.months] if self.months else [(self.year, self.month)]
 
     @model_validator(mode="after")
     def _local_complete(self) -> "DataParams":
@@ -67,6 +131,18 @@ class DataParams(Section):
                 raise ValueError(
                     "data.source is 'local' but data.local." + ", data.local.".join(missing) + " is not set"
                 )
+            trips = self.local.trips
+            n, listed = len(self.month_list), (len(trips) if isinstance(trips, list) else 1)
+            if listed != n:
+                which = (f"the {n} months of data.months ({', '.join(self.months)})" if self.months
+                         else f"one month ({month_label(self.year, self.month)}; data.months is null)")
+                raise ValueError(f"data.local.trips: expected one trips parquet per month, in the order of "
+                                 f"data.months; got {listed} file{'s' * (listed != 1)} for {which}")
+        if self.source == "tlc" and len(self.month_list) > 1:
+            urls = {self.urls.trips.format(year=y, month=m) for y, m in self.month_list}
+            if len(urls) < len(self.month_list):
+                raise ValueError(f"data.urls.trips: expected a template with {{year}} and {{month}} for the "
+                                 f"months of data.months, got {self.urls.trips!r} (the same URL for several)")
         return self
 
 

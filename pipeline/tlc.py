@@ -24,6 +24,7 @@ import pyarrow.parquet as pq
 
 from common import paths
 from common.errors import UserError
+from pipeline.schema import month_label
 
 # Canonical name -> dtype of every column the pipeline uses.
 TRIP_COLUMNS: dict[str, pl.DataType] = {
@@ -204,6 +205,32 @@ def borough_ids(lookup: pl.DataFrame, borough: str, label: object) -> list[int]:
 SOURCE_KEYS = {paths.RAW_TRIPS.name: "trips", paths.RAW_ZONES.name: "zones", paths.RAW_LOOKUP.name: "lookup"}
 
 
+def trips_names(months: list[tuple[int, int]]) -> list[str]:
+    """The trips files of ``months`` in data/raw, relative to it, in the order of ``months``.
+
+    One month is ``trips.parquet``, as it always was. Several are one file per month in the
+    directory ``trips.parquet/`` (``trips.parquet/2019-10.parquet``, ...), so that the ``clean``
+    stage's DVC dependency ``data/raw/trips.parquet`` is exactly the trips whatever the months.
+    """
+    if len(months) == 1:
+        return [paths.RAW_TRIPS.name]
+    return [f"{paths.RAW_TRIPS.name}/{month_label(y, m)}.parquet" for y, m in months]
+
+
+def manifest_months(manifest: dict) -> list[tuple[int, int]]:
+    """The months the download manifest says data/raw holds: its ``months``, or its one ``year``/``month``."""
+    if manifest.get("months"):
+        return [(int(m[:4]), int(m[5:7])) for m in manifest["months"]]
+    return [(int(manifest["year"]), int(manifest["month"]))]
+
+
+def _raw_name(raw_path: Path) -> str:
+    """A data/raw file's name as the manifest lists it (``trips.parquet/2019-10.parquet`` for a month's file)."""
+    if raw_path.parent.name == paths.RAW_TRIPS.name:
+        return f"{raw_path.parent.name}/{raw_path.name}"
+    return raw_path.name
+
+
 def _manifest_entry(manifest: object, name: str) -> dict | None:
     """The manifest's entry for file ``name``; None if the manifest is not the expected shape."""
     files = manifest.get("files") if isinstance(manifest, dict) else None
@@ -220,8 +247,9 @@ def origin_label(raw_path: str | Path, manifest: object) -> str:
     (the sample city's files, no manifest, an unexpected one).
     """
     raw_path = Path(raw_path)
-    key = SOURCE_KEYS.get(raw_path.name)
-    entry = _manifest_entry(manifest, raw_path.name)
+    name = _raw_name(raw_path)
+    key = SOURCE_KEYS.get(name.split("/")[0])
+    entry = _manifest_entry(manifest, name)
     if key is None or entry is None:
         return str(raw_path)
     if "url" in entry:

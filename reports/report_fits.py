@@ -81,14 +81,22 @@ def zone_map_figure(shapes_path: Path) -> str:
     return svg_text(fig)
 
 
-def funnel_figure(steps: list[dict], paper: list[int]) -> str:
-    fig, ax = new_figure(figsize=(7, 2.8))
+def funnel_figure(steps: list[dict], paper: list[int], by_month: list[dict] | None = None) -> str:
+    """Rows after each step, ours and the paper's; with several months (``by_month``) one bar per month,
+    the paper's (one month) beside them."""
+    fig, ax = new_figure(figsize=(7, 2.8) if not by_month else (7, 2.2 + 0.35 * len(by_month)))
     names = [s["name"] for s in steps][::-1]
-    ours = [s["rows"] for s in steps][::-1]
     y = np.arange(len(names))
     pap = (paper + [np.nan] * len(steps))[: len(steps)][::-1]
-    ax.barh(y + 0.2, ours, height=0.38, color=OURS_COLOR, label="ours")
-    ax.barh(y - 0.2, pap, height=0.38, color=PAPER_COLOR, label="paper")
+    if not by_month:
+        ax.barh(y + 0.2, [s["rows"] for s in steps][::-1], height=0.38, color=OURS_COLOR, label="ours")
+        ax.barh(y - 0.2, pap, height=0.38, color=PAPER_COLOR, label="paper")
+    else:
+        height = 0.8 / (len(by_month) + 1)
+        for k, (m, color) in enumerate(zip(by_month, month_colors(len(by_month)))):
+            ax.barh(y + 0.4 - height * (k + 0.5), [s["rows"] for s in m["steps"]][::-1], height=height * 0.95,
+                    color=color, label=m["month"])
+        ax.barh(y - 0.4 + height / 2, pap, height=height * 0.95, color=PAPER_COLOR, label="paper (2019-12)")
     ax.set_yticks(y, names)
     ax.set_xscale("log")
     ax.set_xlabel("rows remaining (log scale)")
@@ -96,15 +104,29 @@ def funnel_figure(steps: list[dict], paper: list[int]) -> str:
     return svg_text(fig)
 
 
+def month_colors(n: int) -> list[str]:
+    """``n`` shades of our colour, dark to light, for the months of a several-month run."""
+    from matplotlib.colors import to_hex, to_rgb
+
+    base = np.array(to_rgb(OURS_COLOR))
+    return [to_hex(base + (1 - base) * (0.6 * k / max(n - 1, 1))) for k in range(n)]
+
+
 def dates_figure(daily: pl.DataFrame, weekdays: list[int]) -> str:
-    fig, ax = new_figure(figsize=(7, 2.6))
     dates = daily["date"].to_list()
+    months = len({(d.year, d.month) for d in dates})
+    fig, ax = new_figure(figsize=(7 if months <= 1 else min(14, 3 + 4 * months), 2.6))
     colors = [
         "#c9c9c9" if not b else (OURS_COLOR if d.weekday() in weekdays else "#8fb3d3")
         for d, b in zip(dates, daily["before_holiday"].to_list())
     ]
     ax.bar(range(len(dates)), daily["rows"].to_list(), color=colors)
-    ax.set_xticks(range(len(dates)), [f"{d.day}\n{d.strftime('%a')[:2]}" for d in dates], fontsize=6)
+    if months <= 1:
+        labels = [f"{d.day}\n{d.strftime('%a')[:2]}" for d in dates]
+    else:  # several months: the day, and the month under each first day shown
+        labels = [f"{d.day}" + (f"\n{d.strftime('%b %Y')}" if k == 0 or d.month != dates[k - 1].month else "")
+                  for k, d in enumerate(dates)]
+    ax.set_xticks(range(len(dates)), labels, fontsize=6 if months <= 1 else 4.5)
     ax.set_ylabel("clean trips in the window")
     ax.set_title("dark: modelling weekdays; light: weekend; grey: dropped (holiday season)", fontsize=7)
     return svg_text(fig)
@@ -261,17 +283,30 @@ def distance_scatter(ours: np.ndarray, paper: np.ndarray) -> str:
 
 
 # ------------------------------------------------------------------------------ context
-def funnel_rows(steps: list[dict], paper: list[int]) -> list[dict]:
+def funnel_rows(steps: list[dict], paper: list[int], by_month: list[dict] | None = None) -> list[dict]:
+    """The funnel table's rows. With several months (the funnel's ``by_month``) ``rows`` is the total and
+    ``months`` each month's rows (the table then shows no difference from the paper's one month)."""
     rows = []
     for k, s in enumerate(steps):
         p = paper[k] if k < len(paper) else None
         prev = steps[k - 1]["rows"] if k else None
-        rows.append({
+        row = {
             "name": s["name"], "label": FUNNEL_LABELS.get(s["name"], ""), "rows": s["rows"], "paper": p,
-            "diff_pct": 100 * (s["rows"] - p) / p if p else None,
+            "diff_pct": 100 * (s["rows"] - p) / p if p and not by_month else None,
             "kept_pct": 100 * s["rows"] / prev if prev else None,
-        })
+        }
+        if by_month:
+            row["months"] = [m["steps"][k]["rows"] for m in by_month]
+        rows.append(row)
     return rows
+
+
+def months_text(funnel: dict, model: dict) -> str:
+    """How the report names the data's months: ``month 2019-12``, or ``months 2019-10 to 2019-12 (3)``."""
+    months = funnel.get("months")
+    if not months:
+        return f"month {model.get('month')}"
+    return f"months {months[0]} to {months[-1]} ({len(months)})"
 
 
 def demand_rows(fit_zones: pl.DataFrame) -> pl.DataFrame:
@@ -362,8 +397,10 @@ def build_context(p) -> dict:
     return {
         "title": "Demand model fits: NYC TLC yellow trips",
         "model": model,
-        "funnel": funnel_rows(funnel["steps"], paper_steps),
-        "funnel_fig": inline_svg(funnel_figure(funnel["steps"], paper_steps)),
+        "funnel": funnel_rows(funnel["steps"], paper_steps, funnel.get("by_month")),
+        "funnel_fig": inline_svg(funnel_figure(funnel["steps"], paper_steps, funnel.get("by_month"))),
+        "months": funnel.get("months"),
+        "months_text": months_text(funnel, model),
         "rules": funnel["rules"],
         "funnel_meta": funnel,
         "dates_fig": inline_svg(dates_figure(daily, funnel["weekdays"])),
@@ -392,7 +429,7 @@ def build_context(p) -> dict:
         ],
         "dist_cmp": dist_cmp,
         "holdout": holdout_context(fit_zones),  # last: a new figure, after every figure made before it
-        "footer": f"Generated by reports.report_fits from {model.get('source')} data, month {model.get('month')}.",
+        "footer": f"Generated by reports.report_fits from {model.get('source')} data, {months_text(funnel, model)}.",
     }
 
 

@@ -22,6 +22,7 @@ from common.io import atomic_outputs, read_json
 from common.paths import MODEL_ALT_DIR, MODEL_DIR, PAPER_DIR
 from reports.figures import OURS_COLOR, PAPER_COLOR, new_figure, png_data_uri, svg_text
 from reports.html import inline_svg, render
+from sim.policies.ppo import run_dir
 from sim.policies.registry import POLICIES
 
 PAPERDATA = PAPER_DIR
@@ -74,28 +75,38 @@ def read_live(fleet_dir: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
 
 
 # ----------------------------------------------------------------------- figures
-def training_figure(curves: dict, fleet: int) -> str:
+SEED_STYLES = ("-", "--", ":", "-.")
+
+
+def training_figure(runs: dict[int, dict], fleet: int) -> str:
+    """The paper's Figure 3 panels, one line per training seed (``runs``: seed -> curves)."""
     panels = [("policy_loss", "policy loss"), ("value_loss", "value loss"), ("episode_reward", "reward per episode")]
     fig, axes = new_figure(figsize=(10, 2.8), ncols=3)
     for ax, (key, label) in zip(axes, panels):
-        if key in curves:
-            x, y = curves[key]
-            ax.plot(x + 1, y, color=OURS_COLOR, lw=1)
+        for k, (seed, curves) in enumerate(runs.items()):
+            if key in curves:
+                x, y = curves[key]
+                ax.plot(x + 1, y, color=OURS_COLOR, lw=1, ls=SEED_STYLES[k % len(SEED_STYLES)], label=f"seed {seed}")
         ax.set_title(label, fontsize=8)
         ax.set_xlabel("iteration")
+    if len(runs) > 1:
+        axes[2].legend(frameon=False, fontsize=7)
     fig.suptitle(f"fleet {fleet}", fontsize=9)
     fig.tight_layout()
     return svg_text(fig)
 
 
-def validation_figure(curves: dict, baseline: dict | None, fleet: int) -> str | None:
-    if "val_avg_wait_min" not in curves:
+def validation_figure(runs: dict[int, dict], baseline: dict | None, fleet: int) -> str | None:
+    if not any("val_avg_wait_min" in c for c in runs.values()):
         return None
     fig, axes = new_figure(figsize=(8, 2.6), ncols=2)
     for ax, key, base_key, label in ((axes[0], "val_avg_wait_min", "avg_wait_min", "average wait (min)"),
                                      (axes[1], "val_evmt_miles", "evmt_miles", "EVMT per episode (mi)")):
-        x, y = curves[key]
-        ax.plot(x + 1, y, marker="o", ms=2.5, lw=1, color=COLORS["PPO"], label="PPO (greedy)")
+        for k, (seed, curves) in enumerate(runs.items()):
+            if key in curves:
+                x, y = curves[key]
+                ax.plot(x + 1, y, marker="o", ms=2.0, lw=1, color=COLORS["PPO"],
+                        ls=SEED_STYLES[k % len(SEED_STYLES)], label=f"PPO seed {seed} (greedy)")
         if baseline and base_key in baseline:
             ax.axhline(baseline[base_key], color=COLORS["MaxWeight"], lw=1, ls="--", label="MaxWeight")
         ax.set_xlabel("iteration")
@@ -218,7 +229,8 @@ def table(fleet_metrics: dict, paper: list[dict], alpha: float, sweep: dict | No
 
 
 def paired_difference(episodes: list[dict], fleet: int, key: str, a: str = "PPO", b: str = "MaxWeight"):
-    """Mean and 95% t-interval of a - b over the same test episodes (common random numbers)."""
+    """Mean and 95% t-interval of a - b over the same test episodes (common random numbers), for a
+    policy evaluated once (no training seeds)."""
     from scipy.stats import t as student_t
 
     x = {r["episode"]: float(r[key]) for r in episodes if int(r["fleet"]) == fleet and r["policy"] == a}
@@ -234,22 +246,41 @@ def verdict(fleet_metrics: dict, episodes: list[dict], fleet: int) -> dict | Non
     """Does PPO beat MaxWeight on total wait and on EVMT by more than the 95% intervals?
 
     ``separate``: the two policies' intervals do not overlap; ``paired``: the interval
-    of the per-episode difference lies below zero (the sharper test, since both ran on
-    the same passengers).
+    of the difference PPO - MaxWeight on the same passengers lies below zero (the sharper
+    test). With several training seeds both use the across-seed figures of ``across_seeds``
+    (:mod:`sim.seeds`): PPO's interval is the two-way bootstrap over seeds and episodes, and the
+    difference's interval resamples seeds and episodes, so the claim is about the method, not
+    about one trained policy.
     """
     ppo, mw = fleet_metrics.get("PPO"), fleet_metrics.get("MaxWeight")
     if not ppo or not mw:
         return None
-    out = {"separate": {}, "paired": {}, "difference": {}}
+    across = ppo.get("across_seeds")
+    out = {"separate": {}, "paired": {}, "difference": {}, "seeds": len(across["seeds"]) if across else 1}
     for key in ("total_wait_min", "evmt_miles"):
         a, b = (ppo.get("ci95") or {}).get(key), (mw.get("ci95") or {}).get(key)
         out["separate"][key] = bool(a and b and a[1] < b[0])
-        diff = paired_difference(episodes, fleet, key)
+        if across and "vs_baseline" in across:
+            diff = across["vs_baseline"][key] if across["vs_baseline"][key]["ci95"] else None
+        else:
+            diff = paired_difference(episodes, fleet, key)
         out["difference"][key] = diff
         out["paired"][key] = bool(diff and diff["ci95"][1] < 0)
     out["separate"]["both"] = out["separate"]["total_wait_min"] and out["separate"]["evmt_miles"]
     out["paired"]["both"] = out["paired"]["total_wait_min"] and out["paired"]["evmt_miles"]
     return out
+
+
+def seed_rows(ppo: dict | None, trainings: dict[int, dict]) -> list[dict]:
+    """One row per training seed: its test figures and how its training went."""
+    if not ppo or "seeds" not in ppo:
+        return []
+    rows = []
+    for m in ppo["seeds"]:
+        t = trainings.get(m["seed"]) or {}
+        rows.append({"seed": m["seed"], "m": m, "pe": m.get("paper_episode") or {},
+                     "wait_ci": ci_half(m, "avg_wait_min"), "state": t.get("state") or {}})
+    return rows
 
 
 OTHER_KEYS = ("avg_wait_min", "rebalance_trips", "avg_evmt_per_trip", "evmt_miles")
@@ -300,6 +331,75 @@ def other_network(met: dict, fluid_bounds) -> dict | None:
     return {"distance": other["distance"], "bounds": fluid_bounds(sc.lam, sc.tt, sc.dist).as_dict(), "rows": rows}
 
 
+# ------------------------------------------------------------ impatient passengers
+def replay_section(met: dict) -> dict | None:
+    """Every policy on the recorded trips beside the Poisson test episodes, and the two rankings."""
+    rep = met.get("replay")
+    if not rep:
+        return None
+    fleets = []
+    for fleet, by_policy in rep["fleets"].items():
+        ranks = rep["rankings"][fleet]
+        poisson = met["fleets"].get(fleet, {})
+        rows = []
+        for name, m in by_policy.items():
+            p = poisson.get(name, {})
+            rows.append({
+                "name": name, "replay": m, "poisson": p,
+                "rank": {key: (ranks[key]["poisson"].index(name) + 1 if name in ranks[key]["poisson"] else None,
+                               ranks[key]["replay"].index(name) + 1 if name in ranks[key]["replay"] else None)
+                         for key in ranks},
+            })
+        rows.sort(key=lambda r: r["rank"]["avg_wait_min"][1] or 0)
+        fleets.append({"fleet": int(fleet), "rows": rows, "ranks": ranks})
+    return {**{k: rep[k] for k in ("synthetic", "data_source", "days", "trips_per_day", "episodes", "days_repeat",
+                                   "windows_per_episode")}, "fleets": fleets}
+
+
+def abandonment_figure(rows: list[dict], patience_s: float) -> str:
+    """Per fleet, each policy's average wait against its abandon rate (bars: 95% across test episodes).
+
+    With impatient passengers a policy can look quick by losing riders: the waits of those who left
+    count only up to their leaving, so lower left is better only on both axes at once.
+    """
+    fleets = list(dict.fromkeys(r["fleet"] for r in rows))
+    fig, axes = new_figure(figsize=(4.6 * len(fleets), 3.6), ncols=len(fleets), squeeze=False)
+    for ax, fleet in zip(axes[0], fleets):
+        for r in (r for r in rows if r["fleet"] == fleet):
+            x, y = 100 * r["rate"], r["wait"]
+            if y is None:
+                continue
+            xe, ye = 100 * (r["rate_ci"] or 0.0), r["wait_ci"] or 0.0
+            ax.errorbar(x, y, xerr=xe, yerr=ye, fmt="o", ms=4, capsize=2,
+                        color=COLORS.get(r["name"].split("(")[0], OURS_COLOR))
+            ax.annotate(r["name"], (x, y), textcoords="offset points", xytext=(4, 3), fontsize=6)
+        ax.set_xlabel("riders who left unserved (% of arrivals)")
+        ax.set_ylabel("average wait (minutes)")
+        ax.set_title(f"fleet {fleet}, mean patience {patience_s:g} s", fontsize=8)
+    fig.tight_layout()
+    return svg_text(fig)
+
+
+def abandonment_section(met: dict) -> dict | None:
+    """The abandonment rates per fleet and policy (metrics with ``abandon_rate`` only), and the figure."""
+    rows = []
+    for fleet, fm in met["fleets"].items():
+        for name, m in fm.items():
+            if m.get("abandon_rate") is None:
+                continue
+            rows.append({"fleet": int(fleet), "name": name, "rate": m["abandon_rate"],
+                         "rate_ci": ci_half(m, "abandon_rate"), "abandoned": m.get("abandoned"),
+                         "abandoned_ci": ci_half(m, "abandoned"), "wait": m.get("avg_wait_min"),
+                         "wait_ci": ci_half(m, "avg_wait_min"), "served": m.get("served"),
+                         "pe_rate": (m.get("paper_episode") or {}).get("abandon_rate")})
+    if not rows:
+        return None
+    patience = met.get("settings", {}).get("patience_s")
+    finite = patience is not None and np.isfinite(patience)
+    return {"rows": rows, "patience_s": patience,
+            "figure": inline_svg(abandonment_figure(rows, patience)) if finite else None}
+
+
 def build_context(params) -> dict:
     met = read_json(EVAL_DIR / "metrics.json")
     with open(EVAL_DIR / "episodes.csv", newline="") as f:
@@ -321,11 +421,13 @@ def build_context(params) -> dict:
         sweep_for_fleet = {f"PPO({float(a):g})": m for a, m in sweep["alphas"].items()}
     size_of = {m: spec for spec, m in met.get("settings", {}).get("fleet_sizes", {}).items()}
     fleets = []
+    seeds = met.get("settings", {}).get("training_seeds") or [params.seed]
     for key, fm in met["fleets"].items():
         fleet = int(key)
-        curves = read_live(LIVE_DIR / f"fleet_{fleet}")
-        training = read_json(Path("models/ppo") / f"fleet_{fleet}" / "summary.json") \
-            if (Path("models/ppo") / f"fleet_{fleet}" / "summary.json").exists() else None
+        runs = {s: c for s in seeds if (c := read_live(run_dir(LIVE_DIR, fleet, s)))}
+        trainings = {s: read_json(p) for s in seeds
+                     if (p := run_dir(Path("models/ppo"), fleet, s) / "summary.json").exists()}
+        training = trainings.get(seeds[0])
         fleets.append({
             "fleet": fleet,
             "size": size_of.get(fleet),  # "1.25x" when eval.fleets gave it relative to the fluid bound
@@ -334,10 +436,12 @@ def build_context(params) -> dict:
             "ppo": fm.get("PPO"), "mw": fm.get("MaxWeight"),
             "paper_mw": PAPER_MW.get(fleet),
             "scatter": inline_svg(scatter_figure(fm, fleet, sweep_for_fleet if sweep_fleet == fleet else None)),
-            "training": inline_svg(training_figure(curves, fleet)) if curves else None,
-            "validation": (inline_svg(v) if (v := validation_figure(curves, training and training.get("baseline"), fleet))
+            "training": inline_svg(training_figure(runs, fleet)) if runs else None,
+            "validation": (inline_svg(v) if (v := validation_figure(runs, training and training.get("baseline"), fleet))
                            else None),
             "summary": training,
+            "seed_rows": seed_rows(fm.get("PPO"), trainings),
+            "across": (fm.get("PPO") or {}).get("across_seeds"),
             "path_ppo": sample_path_figure(paths, fleet, "PPO"),
             "path_mw": sample_path_figure(paths, fleet, "MaxWeight"),
             "saturated": fleet < bounds["min_fleet"],
@@ -349,7 +453,8 @@ def build_context(params) -> dict:
     if sweep:
         from sim.sweep import alpha_dir
 
-        done = [alpha_dir(a) / f"fleet_{sweep_fleet}" / "summary.json" for a in sweep["settings"]["alphas"]]
+        done = [run_dir(alpha_dir(a), sweep_fleet, s) / "summary.json" for a in sweep["settings"]["alphas"]
+                for s in sweep["settings"].get("training_seeds", [params.seed])]
         if all(p.exists() for p in done):
             sweep_train_s = sum(read_json(p)["state"]["elapsed_s"] for p in done)
     return {
@@ -361,10 +466,12 @@ def build_context(params) -> dict:
         "tradeoff": inline_svg(trade) if trade else None,
         "sweep": sweep,
         "sweep_train_s": sweep_train_s,
-        "workers": params.ppo.workers,
+        "workers": params.ray.workers,
         "bounds": bounds,
         "other": other,
         "backpressure": backpressure_table(met, params.sim),
+        "replay": replay_section(met),
+        "abandonment": abandonment_section(met),
         "footer": f"Generated by reports.report_results from {model.get('source')} data, month {model.get('month')}.",
     }
 

@@ -16,6 +16,15 @@ passengers independently gets the pair (i, j) with probability lambda_ij / Lambd
 Poisson(lambda_ij). Passengers of the same second queue in the order drawn,
 which is a uniformly random order of simultaneous arrivals. About 36k + 46k
 raw 64-bit draws per 10-hour episode of the paper's 20 zones instead of 14M Poisson draws.
+
+Patience (``sim.patience_s``, optional). With a mean patience P the k-th
+passenger in arrival order gets an exponential patience tau_k of mean P
+seconds (what :mod:`sim.core` does with it is in its docstring). The draws
+come from a stream of their own, :func:`patience_rng`, derived from the
+episode's SeedSequence without spawning from it: the passengers themselves
+(times, origins, destinations) are bit-identical with and without patience,
+and every policy sees the same patience for the same passenger. Without
+patience nothing is drawn and ``Arrivals.patience`` is None.
 """
 
 from __future__ import annotations
@@ -26,6 +35,9 @@ import numba
 import numpy as np
 
 STREAMS = ("arrivals", "policy")
+# The spawn-key word of the patience stream: a fixed word far above the child indices 0, 1, ... that
+# SeedSequence.spawn hands out, so it never coincides with a spawned stream (the ASCII of "pati").
+PATIENCE_KEY = 0x70617469
 
 
 def episode_seed_sequence(seed: int, episode: int) -> np.random.SeedSequence:
@@ -38,12 +50,19 @@ def episode_streams(ss: np.random.SeedSequence) -> dict[str, np.random.Generator
     return {name: np.random.default_rng(child) for name, child in zip(STREAMS, ss.spawn(len(STREAMS)))}
 
 
+def patience_rng(ss: np.random.SeedSequence) -> np.random.Generator:
+    """The patience stream of the episode ``ss``: its own child (key :data:`PATIENCE_KEY`), ``ss`` untouched."""
+    child = np.random.SeedSequence(ss.entropy, spawn_key=(*ss.spawn_key, PATIENCE_KEY), pool_size=ss.pool_size)
+    return np.random.default_rng(child)
+
+
 class Arrivals(NamedTuple):
     """Passengers of one episode in arrival order (by step; ties in draw order)."""
 
     time: np.ndarray  # (N,) int32, step at which the passenger joins the queue
     origin: np.ndarray  # (N,) int32
     dest: np.ndarray  # (N,) int32
+    patience: np.ndarray | None = None  # (N,) float64 seconds the passenger waits at most; None: forever
 
     @property
     def count(self) -> int:
@@ -167,9 +186,65 @@ def sample_arrivals(lam: np.ndarray, horizon_s: int, rng: np.random.Generator) -
     return Arrivals(time=time, origin=origin, dest=dest)
 
 
-def sample_episode(lam: np.ndarray, horizon_s: int, ss: np.random.SeedSequence) -> Arrivals:
-    """The passengers of the episode whose SeedSequence is ``ss``."""
-    return sample_arrivals(lam, horizon_s, episode_streams(ss)["arrivals"])
+def with_patience(arrivals: Arrivals, patience_s: float | None, rng: np.random.Generator) -> Arrivals:
+    """``arrivals`` with an exponential patience of mean ``patience_s`` each, in arrival order (None: unchanged)."""
+    if patience_s is None:
+        return arrivals
+    return arrivals._replace(patience=rng.exponential(float(patience_s), arrivals.count))
+
+
+def sample_episode(lam: np.ndarray, horizon_s: int, ss: np.random.SeedSequence,
+                   patience_s: float | None = None) -> Arrivals:
+    """The passengers of the episode whose SeedSequence is ``ss`` (with patience of that mean, if given)."""
+    arrivals = sample_arrivals(lam, horizon_s, episode_streams(ss)["arrivals"])
+    if patience_s is None:
+        return arrivals
+    return with_patience(arrivals, patience_s, patience_rng(ss))
+
+
+_NONE = np.zeros(0, np.int32)
+
+
+@numba.njit(cache=True, nogil=True, boundscheck=False)
+def _deadline_order(time, tau, horizon):
+    """Counting sort of the deadlines d_k < T by step (O(N + T), ties in arrival order): (d_k, k)."""
+    N = time.shape[0]
+    start = np.zeros(horizon + 1, np.int64)  # passengers per deadline step, then where each step begins
+    dead = np.empty(N, np.int64)
+    for k in range(N):
+        d = time[k] + np.floor(tau[k]) + 1.0  # in float64, so that a huge tau cannot overflow
+        dead[k] = np.int64(d) if d < horizon else horizon  # T: the deadline never comes
+        start[dead[k]] += 1
+    M = N - start[horizon]
+    pos = 0
+    for s in range(horizon):
+        c = start[s]
+        start[s] = pos
+        pos += c
+    ab_time = np.empty(M, np.int32)
+    ab_who = np.empty(M, np.int32)
+    for k in range(N):
+        d = dead[k]
+        if d < horizon:
+            ab_time[start[d]] = d
+            ab_who[start[d]] = k
+            start[d] += 1
+    return ab_time, ab_who
+
+
+def deadlines(arrivals: Arrivals, horizon: int) -> tuple[np.ndarray, np.ndarray]:
+    """(d_k ascending, k) for the passengers whose deadline d_k = a_k + floor(tau_k) + 1 comes before T.
+
+    d_k is the first step at which passenger k's wait would exceed its patience tau_k, where
+    :mod:`sim.core` lets it leave. Empty without patience.
+    """
+    tau = arrivals.patience
+    if tau is None:
+        return _NONE, _NONE
+    tau = np.ascontiguousarray(tau, dtype=np.float64)
+    if tau.shape != arrivals.time.shape or not (tau >= 0).all():  # also rejects NaN
+        raise ValueError("patience must be one number >= 0 per passenger")
+    return _deadline_order(np.ascontiguousarray(arrivals.time, dtype=np.int64), tau, int(horizon))
 
 
 #: The seed of the paper's test episode: "the number of total passengers is 46377 within 10 hours
@@ -177,7 +252,8 @@ def sample_episode(lam: np.ndarray, horizon_s: int, ss: np.random.SeedSequence) 
 PAPER_EPISODE_SEED = 0
 
 
-def paper_episode(lam: np.ndarray, horizon_s: int, seed: int = PAPER_EPISODE_SEED) -> Arrivals:
+def paper_episode(lam: np.ndarray, horizon_s: int, seed: int = PAPER_EPISODE_SEED,
+                  patience_s: float | None = None) -> Arrivals:
     """The paper's own test episode, drawn as the authors' simulator draws it.
 
     Every second t and ordered pair (i, j), one passenger with probability
@@ -187,7 +263,9 @@ def paper_episode(lam: np.ndarray, horizon_s: int, seed: int = PAPER_EPISODE_SEE
     and a passenger arrives at t for j when p_ij > u[t, j]. On the published
     8-9 AM matrix of the paper's 20 zones this gives exactly 46,377 arrivals
     in 36,000 s, the paper's figure (``paper/README.md``). Passengers of one
-    second queue by origin, then destination.
+    second queue by origin, then destination. The authors drew no patience: with
+    ``patience_s`` it comes from ``patience_rng(SeedSequence(seed))``, apart from
+    the legacy stream, so the passengers stay exactly the authors'.
     """
     lam = np.asarray(lam, dtype=np.float64)
     n = lam.shape[0]
@@ -201,5 +279,8 @@ def paper_episode(lam: np.ndarray, horizon_s: int, seed: int = PAPER_EPISODE_SEE
         dests.append(j)
     time, origin, dest = (np.concatenate(x) for x in (times, origins, dests))
     order = np.lexsort((dest, origin, time))
-    return Arrivals(time=time[order].astype(np.int32), origin=origin[order].astype(np.int32),
-                    dest=dest[order].astype(np.int32))
+    arrivals = Arrivals(time=time[order].astype(np.int32), origin=origin[order].astype(np.int32),
+                        dest=dest[order].astype(np.int32))
+    if patience_s is None:
+        return arrivals
+    return with_patience(arrivals, patience_s, patience_rng(np.random.SeedSequence(seed)))

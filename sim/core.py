@@ -2,6 +2,8 @@
 
 Each step t = 0, 1, ..., T-1 of an episode does, in this order:
 
+0. passengers whose patience has run out leave their queue unserved (only
+   with patience, see below);
 1. vehicles due at t (trips i -> j, occupied or empty, that left at t - t_ij)
    join the idle vehicles v_j of their destination j;
 2. passengers b_ij[t] (drawn in advance, see :mod:`sim.arrivals`) join the
@@ -18,11 +20,26 @@ max(v_i - p_i, 0) (pre-matching values) and p_i its max(p_i - v_i, 0). The
 decision must satisfy y_ij >= 0, y_ii = 0 and sum_j y_ij <= v_i; each empty
 vehicle leaves at once, arrives t_ij later and adds d_ij to EVMT.
 
+Patience (``sim.patience_s``; :mod:`sim.arrivals` draws it). A passenger
+arriving at step a with patience tau >= 0 seconds can be matched at steps s
+with s - a <= tau; if it is still waiting at its deadline d = a + floor(tau) + 1
+(a + ceil(tau) for a non-integer tau), the first step at which its wait would
+exceed tau, it leaves at the start of step d, before that step's vehicles and
+passengers arrive, and counts as ``abandoned`` at its origin. It was in the
+post-matching queue at steps a .. d-1, so its wait up to leaving is d - a
+seconds. A deadline at or after T never comes. The deadlines are sorted once
+per episode (``ab``), so a step checks one entry. The FCFS lists are singly
+linked, so one who leaves stays in its list, flagged; p_i drops at once, and
+matching skips it (lazy deletion: each is skipped at most once, as the head
+moves past it). Without patience that code is not even compiled in.
+
 Accounting. The post-matching queue q[t] = sum_i p_i is recorded every step
 (``area``), so by Little's law in its exact discrete form
-sum_t q[t] = (sum of waits of the served) + (sum over those still waiting of
-the steps they have waited); :func:`check_invariants` checks this and the
-conservation of vehicles and passengers. The reward interval of the decision
+sum_t q[t] = (sum of waits of the served) + (sum of waits of those who left,
+arrival to leaving) + (sum over those still waiting of the steps they have
+waited); :func:`~sim.episode.check_invariants` checks this, and that every
+node's arrivals are its served + abandoned + still waiting, and the
+conservation of vehicles. The reward interval of the decision
 at t covers the steps t..t+Delta-1 (``last_area`` / ``last_steps``), so the
 intervals tile the horizon.
 
@@ -36,19 +53,20 @@ their node's FCFS queue, a linked list through ``nxt`` (``head``, ``last``,
 ``due[b, t mod R, j]`` with R a power of two above t_max, with a bit set per
 slot of the nodes that receive vehicles then. Kernels are pure: arrays in,
 arrays mutated, no I/O, no random numbers. :class:`BatchSim` is the Python
-face of the kernels.
+face of the kernels; what an episode reports and the checks of its state are
+in :mod:`sim.episode`.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from operator import attrgetter
 from typing import NamedTuple
 
 import numba
 import numpy as np
 
-from sim.arrivals import Arrivals
+from sim.arrivals import Arrivals, deadlines
+from sim.episode import EpisodeResult, InvariantError, check_invariants  # noqa: F401 (InvariantError: re-exported)
 from sim.scenario import Scenario
 
 _JIT = dict(cache=True, nogil=True, boundscheck=False)
@@ -70,6 +88,15 @@ class Net(NamedTuple):
     interval: int  # Delta, steps between decisions
     mask: int  # R - 1, R the ring size (a power of two > t_max)
     qweight: np.ndarray  # (n,) float64 weights w_i of a weighted queue sum_i w_i p_i, or (0,): none kept
+
+
+# The patience state of the Batch. Rows of ``ab`` (B, 3, cap): the deadlines d < T ascending,
+# the passenger of each, and each passenger k's state (0 waiting or not yet arrived, 1 matched, 2 left).
+DEADLINE, WHO, GONE = 0, 1, 2
+# Columns of ``ab_count`` (B, 5 + n): the next deadline, the number of deadlines, the total wait of
+# those who left (arrival to leaving), how many left in the last interval, 1 if the passengers have a
+# patience; then, from AB_NODE, how many left unserved from each origin i.
+AB_NEXT, AB_LEN, AB_WAIT, AB_LAST, AB_ON, AB_NODE = 0, 1, 2, 3, 4, 5
 
 
 class Batch(NamedTuple):
@@ -106,6 +133,10 @@ class Batch(NamedTuple):
     evmt: np.ndarray  # (B,) float64 running EVMT
     samples_p: np.ndarray  # (B, D, n) int32 p_i at each decision
     samples_v: np.ndarray  # (B, D, n) int32 v_i at each decision
+    # Patience, in two arrays: every array of the state costs reference-count updates at each decision
+    # (~1% of an episode per array). Rows and columns: DEADLINE ... and AB_NEXT ... above.
+    ab: np.ndarray  # (B, 3, cap) int32: deadlines d < T ascending, whose, passenger k's state (GONE row)
+    ab_count: np.ndarray  # (B, 5 + n) int64: next deadline, deadlines, waits and counts of those who left
 
 
 def ring_size(max_travel_time: int) -> int:
@@ -128,6 +159,7 @@ def allocate(batch_size: int, n: int, ring: int, decisions: int, capacity: int) 
         area=np.zeros(B, i64), area_steps=np.zeros(B, i64), last_area=np.zeros(B, i64),
         last_steps=np.zeros(B, i64), warea=np.zeros(B), last_warea=np.zeros(B), last_evmt=np.zeros(B), last_trips=np.zeros(B, i64), evmt=np.zeros(B),
         samples_p=np.zeros((B, decisions, n), np.int32), samples_v=np.zeros((B, decisions, n), np.int32),
+        ab=np.zeros((B, 3, capacity), np.int32), ab_count=np.zeros((B, AB_NODE + n), i64),
     )
 
 
@@ -178,13 +210,20 @@ def _send(due, due_bits, in_transit, count, tt, mask, t, i, j, a):
 
 
 @numba.njit(**_INLINE)
-def _match(i, t, v, qlen, head, nxt, ev_time, ev_dest, due, due_bits, in_transit, x_count, tt, mask):
-    """Match x_i = min(p_i, v_i) waiting passengers of node i at step t, oldest first: returns (x, waits)."""
+def _match(i, t, v, qlen, head, nxt, ev_time, ev_dest, due, due_bits, in_transit, x_count, tt, mask, gone, lazy):
+    """Match x_i = min(p_i, v_i) waiting passengers of node i at step t, oldest first: returns (x, waits).
+
+    With ``lazy`` (patience) it skips those who left and flags the matched in ``gone`` (1 matched, 2 left).
+    """
     ui = _U(i)
     x = min(qlen[ui], v[ui])
     q = head[ui]
     w = 0
     for _ in range(x):
+        if lazy:  # p_i counts only those still waiting, so one of them follows the ones skipped
+            while gone[_U(q)] == 2:
+                q = nxt[_U(q)]
+            gone[_U(q)] = 1
         uq = _U(q)
         w += t - ev_time[uq]
         _send(due, due_bits, in_transit, x_count, tt, mask, t, i, ev_dest[uq], 1)
@@ -197,7 +236,7 @@ def _match(i, t, v, qlen, head, nxt, ev_time, ev_dest, due, due_bits, in_transit
 
 @numba.njit(**_INLINE)
 def _step(t, k, end, v, qlen, head, last, nxt, ev_node, ev_time, ev_dest, due, due_bits, in_transit, x_count,
-          tt, mask):
+          tt, mask, gone, lazy):
     """Vehicle arrivals, passenger arrivals and matching of step t, k the next passenger to arrive.
 
     Returns (new k, arrived, matched, wait of the matched).
@@ -216,7 +255,7 @@ def _step(t, k, end, v, qlen, head, last, nxt, ev_node, ev_time, ev_dest, due, d
         v[ui] += c
         if qlen[ui] > 0:
             x, w = _match(i, t, v, qlen, head, nxt, ev_time, ev_dest, due, due_bits, in_transit, x_count,
-                          tt, mask)
+                          tt, mask, gone, lazy)
             matched += x
             wait += w
     # Matching after each arrival equals matching once after all of them: FCFS, min(p, v).
@@ -229,6 +268,8 @@ def _step(t, k, end, v, qlen, head, last, nxt, ev_node, ev_time, ev_dest, due, d
             _send(due, due_bits, in_transit, x_count, tt, mask, t, i, ev_dest[uk], 1)
             v[ui] -= 1
             matched += 1
+            if lazy:
+                gone[uk] = 1
         else:  # join the queue (after matching, v_i = 0 whenever p_i > 0)
             if qlen[ui] == 0:
                 head[ui] = k
@@ -238,7 +279,7 @@ def _step(t, k, end, v, qlen, head, last, nxt, ev_node, ev_time, ev_dest, due, d
             qlen[ui] += 1
             if v[ui] > 0:
                 x, w = _match(i, t, v, qlen, head, nxt, ev_time, ev_dest, due, due_bits, in_transit, x_count,
-                              tt, mask)
+                              tt, mask, gone, lazy)
                 matched += x
                 wait += w
         k += 1
@@ -257,6 +298,15 @@ def _record_sample(st, net, b):
 @numba.njit(**_INLINE)
 def _run_interval(st, net, b):
     """Record q from the decision step on and advance to the next decision (or the horizon)."""
+    # Two copies of the steps, each compiled for its case: without patience none of its code is there.
+    if st.ab_count[b, AB_LEN] > 0:
+        _run_steps(st, net, b, True)
+    else:
+        _run_steps(st, net, b, False)
+
+
+@numba.njit(**_INLINE)
+def _run_steps(st, net, b, lazy):
     v, qlen, head, last, nxt = st.v[b], st.qlen[b], st.head[b], st.last[b], st.nxt[b]
     ev_node, ev_time, ev_dest = st.ev_node[b], st.ev_time[b], st.ev_dest[b]
     due, due_bits, in_transit, x_count = st.due[b], st.due_bits[b], st.in_transit[b], st.x_count[b]
@@ -266,6 +316,10 @@ def _run_interval(st, net, b):
     waiting = st.waiting[b]
     served = wait = acc = 0
     wacc = 0.0
+    ub = _U(b)
+    gone = st.ab[b, GONE] if lazy else nxt  # without patience no flag is read or written
+    ap, n_ab = st.ab_count[ub, AB_NEXT], st.ab_count[ub, AB_LEN]
+    left = left_wait = 0
     weighted = net.qweight.shape[0] > 0
     t = t0 = st.t[b]
     next_decision = t0 - t0 % net.interval + net.interval
@@ -278,8 +332,21 @@ def _run_interval(st, net, b):
         if t >= net.horizon:
             st.done[b] = True
             break
+        # Patience runs out before the step's arrivals. A deadline lies after its passenger's arrival
+        # step, so gone[k] == 0 means still waiting.
+        while lazy and ap < n_ab and st.ab[ub, DEADLINE, _U(ap)] <= t:
+            uk = _U(st.ab[ub, WHO, _U(ap)])
+            ap += 1
+            if gone[uk] == 0:
+                gone[uk] = 2
+                o = ev_node[uk]
+                qlen[_U(o)] -= 1
+                st.ab_count[ub, _U(AB_NODE + o)] += 1
+                waiting -= 1
+                left += 1
+                left_wait += t - ev_time[uk]
         k, arrived, matched, w = _step(t, k, end, v, qlen, head, last, nxt, ev_node, ev_time, ev_dest, due,
-                                       due_bits, in_transit, x_count, tt, mask)
+                                       due_bits, in_transit, x_count, tt, mask, gone, lazy)
         waiting += arrived - matched
         served += matched
         wait += w
@@ -296,6 +363,10 @@ def _run_interval(st, net, b):
     st.last_steps[b] = t - t0
     st.warea[b] += wacc
     st.last_warea[b] = wacc
+    if lazy:
+        st.ab_count[ub, AB_NEXT] = ap
+        st.ab_count[ub, AB_WAIT] += left_wait
+        st.ab_count[ub, AB_LAST] = left
     if not st.done[b]:
         _record_sample(st, net, b)
 
@@ -416,13 +487,24 @@ def advance(st, net, y, clip, status):
 
 
 @numba.njit(**_JIT)
-def load_episode(st, net, b, time, origin, dest, v0):
-    """Put an episode's passengers (in arrival order) and initial fleet into slot b; run step 0."""
+def load_episode(st, net, b, time, origin, dest, v0, ab_time, ab_who, patient):
+    """Put an episode's passengers (in arrival order) and initial fleet into slot b; run step 0.
+
+    ``ab_time``/``ab_who``: the deadlines before T, ascending, and whose they are (empty: no patience).
+    """
     n = st.v.shape[1]
     N = time.shape[0]
+    M = ab_time.shape[0]
     st.ev_node[b, :N] = origin
     st.ev_time[b, :N] = time
     st.ev_dest[b, :N] = dest
+    st.ab[b, DEADLINE, :M] = ab_time
+    st.ab[b, WHO, :M] = ab_who
+    if M > 0:
+        st.ab[b, GONE, :N] = 0
+    st.ab_count[b] = 0
+    st.ab_count[b, AB_LEN] = M
+    st.ab_count[b, AB_ON] = patient
     for a in (st.qlen, st.head, st.last, st.in_transit):
         a[b] = 0
     st.v[b] = v0
@@ -449,7 +531,8 @@ def load_episode(st, net, b, time, origin, dest, v0):
     if not st.done[b]:
         k, arrived, matched, w = _step(
             0, 0, N, st.v[b], st.qlen[b], st.head[b], st.last[b], st.nxt[b], st.ev_node[b], st.ev_time[b],
-            st.ev_dest[b], st.due[b], st.due_bits[b], st.in_transit[b], st.x_count[b], net.tt, net.mask)
+            st.ev_dest[b], st.due[b], st.due_bits[b], st.in_transit[b], st.x_count[b], net.tt, net.mask,
+            st.ab[b, GONE], M > 0)
         st.ev_ptr[b] = k
         st.waiting[b] = arrived - matched
         st.served[b] = matched
@@ -481,50 +564,6 @@ def due_buckets(st, net, k_intervals, out):
                     if j < 0:
                         break
                     out[b, k, j] += due[slot, _U(j)]
-
-
-@dataclass(frozen=True)
-class EpisodeResult:
-    """What one episode reports (waits in seconds unless the name says otherwise)."""
-
-    arrivals: int
-    served: int
-    waiting_at_end: int
-    total_wait_s: int  # every passenger's wait: served (arrival to matching) + still waiting (to T)
-    served_wait_s: int
-    rebalance_trips: int
-    evmt_miles: float
-    occupied_miles: float
-    decisions: int
-    weighted_wait_s: float  # sum over steps of sum_i w_i q_i (0 unless the sim keeps queue weights)
-    samples_p: np.ndarray  # (decisions, n) p_i at each decision
-    samples_v: np.ndarray  # (decisions, n) v_i at each decision
-
-    @property
-    def avg_wait_min(self) -> float:
-        """Total wait over all arrivals (the paper's 'cost of waiting' / passengers)."""
-        return self.total_wait_s / self.arrivals / 60.0 if self.arrivals else 0.0
-
-    @property
-    def total_wait_min(self) -> float:
-        return self.total_wait_s / 60.0
-
-    @property
-    def avg_evmt_per_trip(self) -> float:
-        return self.evmt_miles / self.rebalance_trips if self.rebalance_trips else 0.0
-
-    def scalars(self) -> dict[str, float | int]:
-        return {
-            "arrivals": self.arrivals, "served": self.served, "waiting_at_end": self.waiting_at_end,
-            "avg_wait_min": self.avg_wait_min, "total_wait_min": self.total_wait_min,
-            "rebalance_trips": self.rebalance_trips, "evmt_miles": self.evmt_miles,
-            "avg_evmt_per_trip": self.avg_evmt_per_trip, "occupied_miles": self.occupied_miles,
-            "avg_wait_served_min": self.served_wait_s / self.served / 60.0 if self.served else 0.0,
-        }
-
-
-class InvariantError(AssertionError):
-    """The simulator broke conservation or Little's law (a bug in the core)."""
 
 
 # ------------------------------------------------------------------ Python face
@@ -568,9 +607,10 @@ class BatchSim:
     def _grow(self, need: int) -> None:
         cap = max(need, int(self.st.ev_time.shape[1] * 1.25))
         grown = {}
-        for name in ("nxt", "ev_node", "ev_time", "ev_dest"):
+        for name in ("nxt", "ev_node", "ev_time", "ev_dest", "ab"):
             old = getattr(self.st, name)
-            grown[name] = np.pad(old, ((0, 0), (0, cap - old.shape[1])))  # zeros in the new columns
+            pad = [(0, 0)] * (old.ndim - 1) + [(0, cap - old.shape[-1])]
+            grown[name] = np.pad(old, pad)  # zeros in the new columns
         self.st = self.st._replace(**grown)
 
     def load(self, b: int, arrivals: Arrivals) -> None:
@@ -578,7 +618,9 @@ class BatchSim:
             self._grow(arrivals.count)
         if arrivals.count and (arrivals.time.min() < 0 or arrivals.time.max() >= self.horizon):
             raise ValueError("arrival steps must lie in [0, horizon)")
-        load_episode(self.st, self.net, b, arrivals.time, arrivals.origin, arrivals.dest, self.v0)
+        ab_time, ab_who = deadlines(arrivals, self.horizon)
+        load_episode(self.st, self.net, b, arrivals.time, arrivals.origin, arrivals.dest, self.v0, ab_time, ab_who,
+                     arrivals.patience is not None)
 
     def reset(self, arrivals: list[Arrivals]) -> None:
         if len(arrivals) != self.batch_size:
@@ -603,6 +645,11 @@ class BatchSim:
     def last_queue_mean(self) -> np.ndarray:
         """Mean of sum_i p_i over the steps of the last interval."""
         return self.st.last_area / np.maximum(self.st.last_steps, 1)
+
+    @property
+    def last_abandoned(self) -> np.ndarray:
+        """(B,) passengers who left unserved in the last interval (0 without patience)."""
+        return self.st.ab_count[:, AB_LAST]
 
     @property
     def last_weighted_queue_mean(self) -> np.ndarray:
@@ -639,54 +686,9 @@ class BatchSim:
             occupied_miles=float((st.x_count[b] * self.net.dist).sum()), decisions=k,
             weighted_wait_s=float(st.warea[b]),
             samples_p=st.samples_p[b, :k].copy(), samples_v=st.samples_v[b, :k].copy(),
+            abandoned=int(st.ab_count[b, AB_NODE:].sum()), abandoned_wait_s=int(st.ab_count[b, AB_WAIT]),
+            abandoned_by_zone=st.ab_count[b, AB_NODE:].copy(), patience=bool(st.ab_count[b, AB_ON]),
         )
 
     def check_invariants(self, b: int) -> None:
         check_invariants(self.st, self.net, b, self.fleet)
-
-
-def check_invariants(st: Batch, net: Net, b: int, fleet: int) -> None:
-    """Conservation of vehicles and passengers, the ring, and Little's law, for episode b."""
-
-    def fail(msg: str) -> None:
-        raise InvariantError(f"episode slot {b}, t={int(st.t[b])}: {msg}")
-
-    v, transit = st.v[b], st.in_transit[b]
-    if (v < 0).any() or (transit < 0).any():
-        fail("negative vehicle count")
-    if int(v.sum() + transit.sum()) != fleet:
-        fail(f"vehicles not conserved: {int(v.sum())} idle + {int(transit.sum())} in transit != {fleet}")
-    if not np.array_equal(st.due[b].sum(axis=0, dtype=np.int64), transit):
-        fail("vehicles due in the ring differ from the in-transit counts")
-    p = st.qlen[b]
-    if (p < 0).any():
-        fail("negative queue length")
-    if ((p > 0) & (v > 0)).any():
-        fail("a node has both waiting passengers and idle vehicles after matching")
-    arrived = int(st.ev_ptr[b])
-    if arrived != int(st.served[b]) + int(st.waiting[b]) or int(p.sum()) != int(st.waiting[b]):
-        fail("passengers not conserved: arrived != served + waiting")
-    if int(st.x_count[b].sum()) != int(st.served[b]):
-        fail("matched trips != served passengers")
-    if np.diag(st.x_count[b]).any() or np.diag(st.y_count[b]).any():
-        fail("a trip from a node to itself")
-    if st.done[b] and arrived != int(st.n_pass[b]):
-        fail("episode ended before every passenger arrived")
-    # Walk each queue: its passengers arrived there, in FCFS order, and are as many as p_i.
-    steps = int(st.area_steps[b])
-    still = 0
-    for i in range(len(p)):
-        q, prev = int(st.head[b, i]), -1
-        for _ in range(int(p[i])):
-            if not 0 <= q < arrived or st.ev_node[b, q] != i or q <= prev:
-                fail(f"queue of node {i} is corrupt")
-            still += steps - int(st.ev_time[b, q])  # Little's law: time waited so far
-            prev, q = q, int(st.nxt[b, q])
-        if p[i] and prev != st.last[b, i]:
-            fail(f"queue of node {i} does not end at its last passenger")
-    # Little's law, exactly: sum_t q[t] = waits of the served + time waited so far by the rest.
-    if int(st.area[b]) != int(st.wait_served[b]) + still:
-        fail(f"Little's law: queue area {int(st.area[b])} != waits {int(st.wait_served[b])} + {still}")
-    evmt = float((st.y_count[b] * net.dist).sum())
-    if not np.isclose(evmt, float(st.evmt[b]), rtol=1e-9, atol=1e-9):
-        fail(f"EVMT {float(st.evmt[b])} != sum of rebalancing trips x d_ij {evmt}")

@@ -49,6 +49,12 @@ each queue by its zone's arrival share); :mod:`sim.objective` holds both.
 The returned reward is ``reward_scale * r`` (default 1: unscaled); ``info``
 always carries the unscaled parts.
 
+With impatient passengers (``patience_s``, ``sim.patience_s``: each episode
+draws an exponential patience per passenger, see :mod:`sim.core`) riders who
+wait too long leave unserved; ``abandon_weight`` w (``reward.abandon_weight``)
+then adds -w * (riders who left during the decision's interval) to r, and
+``info``/``infos`` carry that count as ``abandoned``.
+
 Episodes last ``horizon_s / rebalance_interval`` decisions (360) and end by
 truncation, never termination: the SMDP has no terminal state.
 """
@@ -71,7 +77,7 @@ from sim.schema import RewardParams, SimParams
 
 ENV_ID = "sim/Rebalance-v0"
 EPISODE_KEYS = ("avg_wait_min", "total_wait_min", "evmt_miles", "rebalance_trips", "served", "arrivals",
-                "weighted_wait_s")
+                "weighted_wait_s", "abandoned")
 _SIM, _REWARD = SimParams(), RewardParams()  # the env's defaults are the params file's defaults
 
 _EPS = 1e-9
@@ -85,6 +91,7 @@ class Encoding:
         rebalance_interval: int = _SIM.rebalance_interval,
         evmt_unit: str = _REWARD.evmt_unit,
         queue_weights: str = _REWARD.queue_weights,
+        abandon_weight: float = _REWARD.abandon_weight,
     ):
         if not 0.0 < dispatch_ratio <= 1.0:
             raise ValueError(f"dispatch_ratio must be in (0, 1], got {dispatch_ratio}")
@@ -92,7 +99,8 @@ class Encoding:
             raise ValueError(f"alpha must be >= 0, got {alpha}")
         self.scenario = scenario
         self.n = scenario.n
-        self.objective = Objective.for_scenario(scenario, alpha, rebalance_interval, evmt_unit, queue_weights)
+        self.objective = Objective.for_scenario(scenario, alpha, rebalance_interval, evmt_unit, queue_weights,
+                                                abandon_weight)
         self.alpha = self.objective.alpha
         self.dpr = float(dispatch_ratio)
         self.k_intervals = int(obs_due_intervals)
@@ -134,8 +142,8 @@ class Encoding:
         queue = sim.last_weighted_queue_mean if self.objective.weighted else sim.last_queue_mean
         return queue.astype(np.float64), sim.last_evmt.copy()
 
-    def reward(self, queue: np.ndarray, evmt: np.ndarray) -> np.ndarray:
-        return self.objective.reward(queue, evmt)
+    def reward(self, queue: np.ndarray, evmt: np.ndarray, abandoned=0) -> np.ndarray:
+        return self.objective.reward(queue, evmt, abandoned)
 
 
 def _scenario(scenario: Scenario | None, model_dir, fleet: int) -> Scenario:
@@ -166,11 +174,14 @@ class RebalanceEnv(gym.Env):
         reward_scale: float = 1.0,
         evmt_unit: str = _REWARD.evmt_unit,
         queue_weights: str = _REWARD.queue_weights,
+        patience_s: float | None = _SIM.patience_s,
+        abandon_weight: float = _REWARD.abandon_weight,
     ):
         super().__init__()
         self.scenario = _scenario(scenario, model_dir, fleet)
         self.enc = Encoding(self.scenario, alpha, neighbors, dispatch_ratio, obs_due_intervals, rebalance_interval,
-                            evmt_unit, queue_weights)
+                            evmt_unit, queue_weights, abandon_weight)
+        self.patience_s = patience_s
         self.alpha = self.enc.alpha
         self.reward_scale = float(reward_scale)
         self.horizon_s = int(horizon_s)
@@ -185,7 +196,7 @@ class RebalanceEnv(gym.Env):
         ss = (options or {}).get("seed_sequence")
         if ss is None:
             ss = np.random.SeedSequence(int(self.np_random.integers(0, 2**63 - 1)))
-        self.sim.load(0, sample_episode(self.scenario.lam, self.horizon_s, ss))
+        self.sim.load(0, sample_episode(self.scenario.lam, self.horizon_s, ss, self.patience_s))
         self._started = True
         return self.enc.observe(self.sim)[0], {"t": int(self.sim.t[0])}
 
@@ -195,9 +206,10 @@ class RebalanceEnv(gym.Env):
         y = self.enc.actions_to_y(np.asarray(action)[None, :], self.sim.v)
         self.sim.step(y)
         queue, evmt = self.enc.reward_parts(self.sim)
-        raw = float(self.enc.reward(queue, evmt)[0])
+        left = self.sim.last_abandoned
+        raw = float(self.enc.reward(queue, evmt, left)[0])
         info = {"t": int(self.sim.t[0]), "queue": float(queue[0]), "evmt": float(evmt[0]),
-                "trips": int(self.sim.st.last_trips[0]), "reward_raw": raw}
+                "trips": int(self.sim.st.last_trips[0]), "abandoned": int(left[0]), "reward_raw": raw}
         truncated = bool(self.sim.done[0])
         if truncated:
             info["episode_result"] = self.sim.result(0).scalars()
@@ -217,7 +229,8 @@ class RebalanceVectorEnv(VectorEnv):
     ``infos["episode"]`` (masked by ``infos["_episode"]``) holds, per ended
     episode: ``r`` (unscaled return), ``l`` (decisions), ``avg_wait_min``,
     ``total_wait_min``, ``evmt_miles``, ``rebalance_trips``, ``served``, ``weighted_wait_s``,
-    ``arrivals``. ``infos["queue"]``/``infos["evmt"]`` are the unscaled reward parts.
+    ``arrivals``, ``abandoned``. ``infos["queue"]``/``infos["evmt"]``/``infos["abandoned"]`` are the
+    unscaled reward parts.
 
     Seeds: ``reset(seed=s)`` gives slot b the episodes of
     ``SeedSequence(s).spawn(B)[b]``, one ``spawn(1)`` child per episode, so a run
@@ -241,11 +254,14 @@ class RebalanceVectorEnv(VectorEnv):
         reward_scale: float = 1.0,
         evmt_unit: str = _REWARD.evmt_unit,
         queue_weights: str = _REWARD.queue_weights,
+        patience_s: float | None = _SIM.patience_s,
+        abandon_weight: float = _REWARD.abandon_weight,
     ):
         self.num_envs = int(num_envs)
         self.scenario = _scenario(scenario, model_dir, fleet)
         self.enc = Encoding(self.scenario, alpha, neighbors, dispatch_ratio, obs_due_intervals, rebalance_interval,
-                            evmt_unit, queue_weights)
+                            evmt_unit, queue_weights, abandon_weight)
+        self.patience_s = patience_s
         self.alpha = self.enc.alpha
         self.reward_scale = float(reward_scale)
         self.horizon_s = int(horizon_s)
@@ -262,7 +278,7 @@ class RebalanceVectorEnv(VectorEnv):
 
     def _new_episode(self, b: int) -> None:
         ss = self._slots[b].spawn(1)[0]
-        self.sim.load(b, sample_episode(self.scenario.lam, self.horizon_s, ss))
+        self.sim.load(b, sample_episode(self.scenario.lam, self.horizon_s, ss, self.patience_s))
         self._return[b] = 0.0
         self._length[b] = 0
 
@@ -278,12 +294,13 @@ class RebalanceVectorEnv(VectorEnv):
             raise RuntimeError("call reset() before step()")
         self.sim.step(self.enc.actions_to_y(actions, self.sim.v))
         queue, evmt = self.enc.reward_parts(self.sim)
-        raw = self.enc.reward(queue, evmt)
+        left = self.sim.last_abandoned.copy()
+        raw = self.enc.reward(queue, evmt, left)
         self._return += raw
         self._length += 1
         truncated = self.sim.done.copy()
         obs = self.enc.observe(self.sim)
-        infos: dict[str, Any] = {"queue": queue, "evmt": evmt}
+        infos: dict[str, Any] = {"queue": queue, "evmt": evmt, "abandoned": left}
         if truncated.any():
             infos["final_obs"] = obs.copy()
             infos["_final_obs"] = truncated

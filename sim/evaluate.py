@@ -18,6 +18,10 @@ Outputs, in ``--out``:
   avg_wait_served_min, episodes, ci95: {metric: [lo, hi]}, [solver: {...}],
   paper_episode: {arrivals, avg_wait_min, total_wait_min, rebalance_trips,
   evmt_miles, avg_evmt_per_trip, rel_cost_wait, rel_evmt}}}},
+  a learned policy (PPO) also ``seeds`` (one such block per training seed,
+  with its ``seed``) and ``across_seeds`` (:func:`sim.seeds.across_seeds`);
+  its own values are then pooled over seeds and episodes, ci95 the two-way
+  bootstrap interval over both, paper_episode the mean over seeds;
   "settings": {...}, "other_network": {scenario, distance, fleets: {...as above,
   benchmarks only}} or null}``. ``other_network`` is the same demand on the
   other distance reading (``--alt-model-dir``); ``backpressure_readings`` every
@@ -29,19 +33,27 @@ Outputs, in ``--out``:
   rel_evmt are per-episode ratios to MaxWeight on the same passengers, then
   averaged (null without MaxWeight, or when MaxWeight has no EVMT).
   ci95 is the t-interval of the mean across episodes (null for one episode).
+  With ``sim.patience_s`` (impatient passengers, :mod:`sim.core`) every block,
+  paper_episode included, also has ``abandoned`` (riders who left unserved) and
+  ``abandon_rate`` (abandoned / arrivals), with their ci95, and ``settings`` the
+  ``patience_s``; without it none of them is written.
 * ``summary.json``: average wait and EVMT per fleet and policy (the DVC metric
   that ``dvc exp show`` lists).
 * ``tables/fleet_<m>.csv`` and ``tables/fleet_<m>.md``: our numbers beside the
   paper's Tables 1/2 (``paper/results_fleet_<m>.csv``; PPO at the
   top-level alpha). A directory, so that the stage's outputs do not depend on
   ``eval.fleets``.
-* ``episodes.csv``: one row per fleet, policy and episode.
+* ``episodes.csv``: one row per fleet, policy, training seed (empty for the
+  benchmarks) and episode.
 * ``sample_paths.npz``: p_i and v_i at every decision of episode 0, per fleet
-  and policy (keys ``p/<m>/<policy>``, ``v/<m>/<policy>``, ``decision_t``,
+  and policy (a learned policy's first training seed; keys ``p/<m>/<policy>``, ``v/<m>/<policy>``, ``decision_t``,
   ``zone_ids``), written with fixed zip timestamps so the bytes are deterministic.
 
 All files are written atomically; wall times go to stdout only, so the same
 inputs give the same bytes.
+
+The (fleet, policy, seed) runs are Ray tasks, ``ray.workers`` at a time
+(:mod:`sim.fanout`); the outputs do not depend on how they are spread.
 
 Policies are looked up by name in :data:`sim.policies.registry.POLICIES` (an unknown
 name is an error); learned ones (PPO) read their weights under ``--models-dir``.
@@ -73,7 +85,7 @@ from sim import fleets as fleets_mod
 from sim.arrivals import episode_seed_sequence, paper_episode, sample_episode
 from sim.core import EpisodeResult
 from sim.policies import Policy, PolicyConfig
-from sim.policies.registry import BENCHMARKS, check_names, make_policy
+from sim.policies.registry import BENCHMARKS, POLICIES, check_names, make_policy
 from sim.runner import run_episodes
 from sim.scenario import Scenario, load_model_dir
 
@@ -89,6 +101,14 @@ EPISODE_COLUMNS = (
     "arrivals", "served", "waiting_at_end", "avg_wait_min", "total_wait_min", "rebalance_trips", "evmt_miles",
     "avg_evmt_per_trip", "occupied_miles", "avg_wait_served_min",
 )
+# With sim.patience_s only (then EpisodeResult.scalars() has them): the riders who left unserved and
+# their share of the arrivals. Without patience every output keeps its keys and bytes.
+PATIENCE_KEYS = ("abandoned", "abandon_rate")
+
+
+def _with_patience(keys: tuple[str, ...], results: list[EpisodeResult]) -> tuple[str, ...]:
+    """``keys``, and the abandonment metrics where the episodes had patience."""
+    return keys + PATIENCE_KEYS if results and results[0].patience else keys
 
 PolicyFactory = Callable[[Scenario], Policy]
 
@@ -104,40 +124,88 @@ class Run:
     wall_s: float
     decisions: int
     paper: EpisodeResult | None = None  # the paper's own test episode
+    seed: int | None = None  # the training seed of a learned policy (one Run per seed)
 
 
 # ------------------------------------------------------------------- running
-def policy_factories(names: list[str], config: PolicyConfig) -> dict[str, PolicyFactory]:
-    """Factories for the named policies (a UserError for an unknown name)."""
-    return {name: (lambda sc, _n=name: make_policy(_n, sc, config)) for name in check_names(names)}
+def policy_factories(names: list[str], config: PolicyConfig,
+                     seeds: list[int] | None = None) -> dict[str, PolicyFactory | dict[int, PolicyFactory]]:
+    """Factories for the named policies (a UserError for an unknown name); a learned policy gets
+    one factory per training seed in ``seeds`` (``{seed: factory}``)."""
+    out: dict = {}
+    for name in check_names(names):
+        if POLICIES[name].learned and seeds:
+            out[name] = {s: _seeded_factory(name, dataclasses.replace(config, seed=s)) for s in seeds}
+        else:
+            out[name] = lambda sc, _n=name: make_policy(_n, sc, config)
+    return out
+
+
+def _seeded_factory(name: str, config: PolicyConfig) -> PolicyFactory:
+    return lambda sc: make_policy(name, sc, config)
+
+
+@dataclass(frozen=True)
+class _Task:
+    fleet: int
+    policy: str
+    seed: int | None
+    factory: PolicyFactory
+
+
+def _run_task(task: _Task, shared: tuple) -> Run:
+    """One policy at one fleet on every test episode (a Ray task, or a call in this process)."""
+    scenario, arrivals, horizon_s, interval_s, due_intervals, clip, with_paper = shared
+    sc = scenario.with_fleet(task.fleet)
+    policy = task.factory(sc)
+    policy.reset()
+    t0 = time.perf_counter()
+    results: list[EpisodeResult] = []
+    for lo in range(0, len(arrivals), MAX_BATCH):
+        results += run_episodes(sc, policy, arrivals[lo : lo + MAX_BATCH], horizon_s, interval_s,
+                                due_intervals=due_intervals, clip=clip)
+    wall = time.perf_counter() - t0
+    decisions = sum(r.decisions for r in results)
+    paper = results.pop() if with_paper else None
+    return Run(task.fleet, task.policy, results, policy.diagnostics(), wall, decisions, paper, task.seed)
 
 
 def evaluate(
-    scenario: Scenario, fleets: list[int], factories: dict[str, PolicyFactory], episodes: int, seed: int,
+    scenario: Scenario, fleets: list[int], factories: dict, episodes: int, seed: int,
     horizon_s: int, interval_s: int, due_intervals: int = 3, clip: bool = False, log=print,
+    patience_s: float | None = None,
+    workers: int = 1, address: str | None = None, arrivals: list | None = None,
 ) -> list[Run]:
-    """Run every policy at every fleet size on the same ``episodes`` test episodes, then the paper's."""
-    arrivals = [sample_episode(scenario.lam, horizon_s, episode_seed_sequence(seed, e)) for e in range(episodes)]
-    arrivals.append(paper_episode(scenario.lam, horizon_s))  # the last of the batch
-    runs = []
+    """Run every policy at every fleet size on the same ``episodes`` test episodes, then the paper's.
+
+    ``factories`` maps a name to a factory, or to ``{training seed: factory}`` for a learned policy
+    (one Run per seed). The (fleet, policy, seed) runs are Ray tasks, ``workers`` at a time
+    (:mod:`sim.fanout`); results do not depend on how they are spread. Given ``arrivals`` (the
+    recorded trips replayed, :mod:`sim.replay`), those are the episodes, and there is no paper's
+    episode (``Run.paper`` is None).
+    """
+    from sim import fanout
+
+    replayed = arrivals is not None
+    if not replayed:
+        arrivals = [sample_episode(scenario.lam, horizon_s, episode_seed_sequence(seed, e), patience_s)
+                    for e in range(episodes)]
+        arrivals.append(paper_episode(scenario.lam, horizon_s, patience_s=patience_s))  # the last of the batch
+    episodes = len(arrivals) - (0 if replayed else 1)
+    tasks = []
     for fleet in fleets:
-        sc = scenario.with_fleet(fleet)
         for name, factory in factories.items():
-            policy = factory(sc)
-            policy.reset()
-            t0 = time.perf_counter()
-            results: list[EpisodeResult] = []
-            for lo in range(0, len(arrivals), MAX_BATCH):
-                results += run_episodes(sc, policy, arrivals[lo : lo + MAX_BATCH], horizon_s, interval_s,
-                                        due_intervals=due_intervals, clip=clip)
-            wall = time.perf_counter() - t0
-            decisions = sum(r.decisions for r in results)
-            paper = results.pop()
-            runs.append(Run(fleet, name, results, policy.diagnostics(), wall, decisions, paper))
-            log(f"fleet {fleet:>5} {name:<13} {episodes} episodes in {wall:7.3f} s "
-                f"({1e6 * wall / max(decisions, 1):8.1f} us/decision incl. simulation); "
-                f"avg wait {np.mean([r.avg_wait_min for r in results]):8.3f} min, "
-                f"EVMT {np.mean([r.evmt_miles for r in results]):9.1f} mi")
+            variants = factory.items() if isinstance(factory, dict) else [(None, factory)]
+            tasks += [_Task(fleet, name, s, f) for s, f in variants]
+    shared = (scenario, arrivals, horizon_s, interval_s, due_intervals, clip, not replayed)
+    runs = fanout.run(_run_task, tasks, workers=workers, address=address, shared=shared)
+    for run in runs:
+        results = run.results
+        label = run.policy if run.seed is None else f"{run.policy}[{run.seed}]"
+        log(f"fleet {run.fleet:>5} {label:<13} {episodes} episodes in {run.wall_s:7.3f} s "
+            f"({1e6 * run.wall_s / max(run.decisions, 1):8.1f} us/decision incl. simulation); "
+            f"avg wait {np.mean([r.avg_wait_min for r in results]):8.3f} min, "
+            f"EVMT {np.mean([r.evmt_miles for r in results]):9.1f} mi")
     return runs
 
 
@@ -161,6 +229,27 @@ def backpressure_readings(scenario: Scenario, fleets: list[int], config: PolicyC
     return out
 
 
+# -------------------------------------------------------------------- replay
+def replay_block(runs: list[Run], replay_runs: list[Run], info: dict, data_source: str | None) -> dict:
+    """``metrics.json["replay"]``: every policy on the recorded trips, and the two rankings side by side.
+
+    ``data_source`` is the model's ``data.source``: the sample city's recorded trips are synthetic.
+    """
+    from sim import replay
+
+    poisson = metrics(runs, {})["fleets"]
+    replayed = metrics(replay_runs, {})["fleets"]
+    return {
+        "data_source": data_source,
+        "synthetic": data_source == "sample",
+        **{k: info[k] for k in ("days", "trips_per_day", "window_s", "windows_per_episode", "days_repeat", "trips")},
+        "episodes": len(info["episodes"]),
+        "episode_days": [e["days"] for e in info["episodes"]],
+        "fleets": replayed,
+        "rankings": {f: replay.rankings(poisson[f], replayed[f]) for f in replayed},
+    }
+
+
 # --------------------------------------------------------------- aggregation
 def _ci95(x: np.ndarray) -> list[float] | None:
     if len(x) < 2 or not np.isfinite(x).all():
@@ -177,7 +266,8 @@ def _r(x: float) -> float:
 
 
 def _per_episode(run: Run, base: Run | None) -> dict[str, np.ndarray]:
-    cols = {k: np.array([r.scalars()[k] for r in run.results], dtype=float) for k in EPISODE_COLUMNS}
+    cols = {k: np.array([r.scalars()[k] for r in run.results], dtype=float)
+            for k in _with_patience(EPISODE_COLUMNS, run.results)}
     if base is None:
         nan = np.full(len(run.results), np.nan)
         cols["rel_cost_wait"], cols["rel_evmt"] = nan, nan.copy()
@@ -199,31 +289,74 @@ PAPER_EPISODE_KEYS = ("arrivals", "avg_wait_min", "total_wait_min", "rebalance_t
 def _paper_episode(res: EpisodeResult, base: EpisodeResult | None) -> dict:
     """The paper's own test episode, with the paper's relative columns against MaxWeight on it."""
     s = res.scalars()
-    out = {k: (_r(float(s[k])) if isinstance(s[k], float) else s[k]) for k in PAPER_EPISODE_KEYS}
+    out = {k: (_r(float(s[k])) if isinstance(s[k], float) else s[k])
+           for k in _with_patience(PAPER_EPISODE_KEYS, [res])}
     out["rel_cost_wait"] = _r(res.total_wait_s / base.total_wait_s) if base and base.total_wait_s > 0 else None
     out["rel_evmt"] = _r(res.evmt_miles / base.evmt_miles) if base and base.evmt_miles > 0 else None
     return out
+
+
+def _run_metrics(run: Run, base: Run | None) -> tuple[dict, dict[str, np.ndarray]]:
+    """The usual metric block of one run (means, ci95, solver, paper_episode) and its per-episode columns."""
+    cols = _per_episode(run, base)
+    m: dict = {}
+    keys = _with_patience(METRICS, run.results)
+    for key in keys:
+        x = cols[key]
+        m[key] = _r(float(x.mean())) if np.isfinite(x).all() else None
+    m["episodes"] = len(run.results)
+    m["ci95"] = {key: _ci95(cols[key]) for key in keys}
+    if run.diagnostics:
+        m["solver"] = run.diagnostics
+    if run.paper is not None:
+        m["paper_episode"] = _paper_episode(run.paper, base.paper if base else None)
+    return m, cols
+
+
+def _seeded_metrics(runs: list[Run], base: Run | None, base_cols: dict | None) -> dict:
+    """A learned policy trained on several seeds: the pooled block, ``seeds`` and ``across_seeds``.
+
+    The pooled values are means over seeds and episodes, their ci95 the two-way bootstrap interval
+    over seeds and episodes (:mod:`sim.seeds`); ``paper_episode`` is the mean over seeds.
+    """
+    from sim.seeds import across_seeds, ci_seeds_episodes
+
+    per_seed = [(run.seed, *_run_metrics(run, base)) for run in runs]
+    keys = _with_patience(METRICS, runs[0].results)
+    stacked = {key: np.stack([cols[key] for _, _, cols in per_seed]) for key in keys}
+    seeds = [{"seed": seed, **pm} for seed, pm, _ in per_seed]
+    if len(runs) == 1:  # one seed: its own block (t-intervals across episodes), and the same lists
+        return {**per_seed[0][1], "seeds": seeds,
+                "across_seeds": across_seeds(stacked, base_cols, [runs[0].seed])}
+    m: dict = {}
+    for key in keys:
+        x = stacked[key]
+        m[key] = _r(float(x.mean())) if np.isfinite(x).all() else None
+    m["episodes"] = len(runs[0].results)
+    m["ci95"] = {key: (ci_seeds_episodes(stacked[key]) if np.isfinite(stacked[key]).all() else None)
+                 for key in keys}
+    papers = [pm["paper_episode"] for _, pm, _ in per_seed if "paper_episode" in pm]
+    if len(papers) == len(per_seed) and papers:
+        m["paper_episode"] = {k: (None if any(p[k] is None for p in papers) else _r(np.mean([p[k] for p in papers])))
+                              for k in papers[0]}
+    m["seeds"] = seeds
+    m["across_seeds"] = across_seeds(stacked, base_cols, [seed for seed, _, _ in per_seed])
+    return m
 
 
 def metrics(runs: list[Run], settings: dict) -> dict:
     out: dict = {"fleets": {}}
     for fleet in dict.fromkeys(r.fleet for r in runs):
         group = [r for r in runs if r.fleet == fleet]
-        base = next((r for r in group if r.policy == BASELINE), None)
+        base = next((r for r in group if r.policy == BASELINE and r.seed is None), None)
+        base_cols = _per_episode(base, base) if base is not None else None
         entry = {}
-        for run in group:
-            cols = _per_episode(run, base)
-            m = {}
-            for key in METRICS:
-                x = cols[key]
-                m[key] = _r(float(x.mean())) if np.isfinite(x).all() else None
-            m["episodes"] = len(run.results)
-            m["ci95"] = {key: _ci95(cols[key]) for key in METRICS}
-            if run.diagnostics:
-                m["solver"] = run.diagnostics
-            if run.paper is not None:
-                m["paper_episode"] = _paper_episode(run.paper, base.paper if base else None)
-            entry[run.policy] = m
+        for name in dict.fromkeys(r.policy for r in group):
+            of_name = [r for r in group if r.policy == name]
+            if of_name[0].seed is None:
+                entry[name] = _run_metrics(of_name[0], base)[0]
+            else:
+                entry[name] = _seeded_metrics(of_name, base, base_cols)
         out["fleets"][str(fleet)] = entry
     out["settings"] = settings
     return out
@@ -321,12 +454,13 @@ def table_markdown(fleet_metrics: dict, fleet: int, alpha: float, episodes: int)
 def episodes_csv(runs: list[Run]) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["fleet", "policy", "episode", *EPISODE_COLUMNS])
+    columns = _with_patience(EPISODE_COLUMNS, runs[0].results if runs else [])
+    w.writerow(["fleet", "policy", "seed", "episode", *columns])
     for run in runs:
         for e, res in enumerate(run.results):
             s = res.scalars()
-            w.writerow([run.fleet, run.policy, e, *(repr(float(s[k])) if isinstance(s[k], float) else s[k]
-                                                      for k in EPISODE_COLUMNS)])
+            values = (repr(float(s[k])) if isinstance(s[k], float) else s[k] for k in columns)
+            w.writerow([run.fleet, run.policy, "" if run.seed is None else run.seed, e, *values])
     return buf.getvalue()
 
 
@@ -346,6 +480,8 @@ def sample_paths(runs: list[Run], scenario: Scenario, interval_s: int) -> dict[s
     arrays = {"zone_ids": np.array(scenario.zone_ids, np.int64),
               "decision_t": np.arange(decisions, dtype=np.int64) * interval_s}
     for run in runs:
+        if f"p/{run.fleet}/{run.policy}" in arrays:
+            continue  # a learned policy's later seeds: the path shown is its first seed's
         arrays[f"p/{run.fleet}/{run.policy}"] = run.results[0].samples_p
         arrays[f"v/{run.fleet}/{run.policy}"] = run.results[0].samples_v
     return arrays
@@ -367,10 +503,13 @@ def output_paths(out: Path) -> list[Path]:
 
 
 def write_outputs(out: Path, runs: list[Run], scenario: Scenario, settings: dict, alpha: float, interval_s: int,
-                  other_network: dict | None = None, backpressure: list[dict] | None = None) -> dict:
+                  other_network: dict | None = None, backpressure: list[dict] | None = None,
+                  replay: dict | None = None) -> dict:
     met = metrics(runs, settings)
     met["other_network"] = other_network
     met["backpressure_readings"] = backpressure
+    if replay is not None:  # only with eval.arrivals: replay, so that the default run keeps its bytes
+        met["replay"] = replay
     with atomic_outputs(*output_paths(out)) as tmp:
         metrics_json, summary_json, episodes, paths, tables = tmp
         metrics_json.write_text(dumps_json(met))
@@ -412,15 +551,44 @@ def main(argv: list[str] | None = None) -> None:
         prm = params_mod.validate(raw, Path("command line"))
     ev, sp = prm.eval, prm.sim
     config = PolicyConfig.from_params(sp, args.models_dir)
-    factories = policy_factories(list(ev.policies), config)
+    from sim.seeds import training_seeds
+
+    seeds = training_seeds(prm.seed, prm.ppo.seeds)
+    factories = policy_factories(list(ev.policies), config, seeds)
     scenario = load_model_dir(args.model_dir)
     sizes = fleets_mod.resolve(list(ev.fleets), scenario)
     fleets = list(sizes.values())
     alt_model = demand_model.read(args.alt_model_dir) if args.alt_model_dir is not None else None
+    replay_arrivals = None
+    if ev.arrivals == "replay":  # the recorded trips checked before minutes of Poisson episodes
+        from sim.replay import evaluation_episodes
+
+        replay_arrivals, replay_info = evaluation_episodes(args.model_dir, scenario, sp.horizon_s, sp.patience_s)
     prepare_outputs(*output_paths(args.out))  # before minutes of episodes, not after
     t0 = time.perf_counter()
-    runs = evaluate(scenario, fleets, factories, ev.episodes, ev.seed, sp.horizon_s,
-                    sp.rebalance_interval, sp.obs_due_intervals, clip=sp.invalid_action == "clip")
+    from sim import fanout
+
+    fan = dict(workers=prm.ray.workers, address=prm.ray.address)
+    with fanout.session(**fan):
+        runs = evaluate(scenario, fleets, factories, ev.episodes, ev.seed, sp.horizon_s,
+                        sp.rebalance_interval, sp.obs_due_intervals, clip=sp.invalid_action == "clip", **fan,
+                        patience_s=sp.patience_s)
+        other = None
+        if alt_model is not None:
+            alt = Scenario.from_model(alt_model, source=str(args.alt_model_dir))
+            bench = {name: f for name, f in factories.items() if name in BENCHMARKS}
+            alt_runs = evaluate(alt, fleets, bench, ev.episodes, ev.seed, sp.horizon_s, sp.rebalance_interval,
+                                sp.obs_due_intervals, clip=sp.invalid_action == "clip", **fan,
+                                patience_s=sp.patience_s)
+            other = {"scenario": str(args.alt_model_dir), "distance": alt_model.info.get("distance"),
+                     "fleets": metrics(alt_runs, {})["fleets"]}
+        replay = None
+        if replay_arrivals is not None:
+            replay_runs = evaluate(scenario, fleets, factories, len(replay_arrivals), ev.seed, sp.horizon_s,
+                                   sp.rebalance_interval, sp.obs_due_intervals, clip=sp.invalid_action == "clip",
+                                   **fan, patience_s=sp.patience_s, arrivals=replay_arrivals)
+            replay = replay_block(runs, replay_runs, replay_info,
+                                  demand_model.read(args.model_dir).info.get("source"))
     settings = {
         "scenario": str(args.model_dir),
         "zones": list(scenario.zone_ids),
@@ -428,20 +596,18 @@ def main(argv: list[str] | None = None) -> None:
         "rebalance_interval": sp.rebalance_interval, "neighbors": sp.neighbors, "alpha": prm.alpha,
         "baseline": BASELINE,
     }
+    if sp.patience_s is not None:  # only then, so that a run without patience keeps its bytes
+        settings["patience_s"] = sp.patience_s
+    if any(POLICIES[name].learned for name in ev.policies):
+        settings["training_seeds"] = seeds
     if any(fleets_mod.factor(f) is not None for f in ev.fleets):  # which absolute fleet each size became
         settings["fleet_sizes"] = {str(spec): m for spec, m in sizes.items()}
-    other = None
-    if alt_model is not None:
-        alt = Scenario.from_model(alt_model, source=str(args.alt_model_dir))
-        bench = {name: f for name, f in factories.items() if name in BENCHMARKS}
-        alt_runs = evaluate(alt, fleets, bench, ev.episodes, ev.seed, sp.horizon_s, sp.rebalance_interval,
-                            sp.obs_due_intervals, clip=sp.invalid_action == "clip")
-        other = {"scenario": str(args.alt_model_dir), "distance": alt_model.info.get("distance"),
-                 "fleets": metrics(alt_runs, {})["fleets"]}
     readings = None
     if "BackPressure" in ev.policies:
         readings = backpressure_readings(scenario, fleets, config, sp.horizon_s, sp.rebalance_interval)
-    write_outputs(args.out, runs, scenario, settings, prm.alpha, sp.rebalance_interval, other, readings)
+    if replay is not None:
+        settings["arrivals"] = "replay"
+    write_outputs(args.out, runs, scenario, settings, prm.alpha, sp.rebalance_interval, other, readings, replay)
     print(f"wrote {args.out}/metrics.json and tables in {time.perf_counter() - t0:.1f} s")
 
 

@@ -38,6 +38,9 @@ class SimParams(Section):
     costsensitive_time_limit_s: PosFloat = 2.0  # HiGHS time limit per CostSensitive decision
     costsensitive_lookahead_intervals: Annotated[int, Field(ge=0, le=50)] = 1  # H: v_i = idle + due within H
     invalid_action: Literal["raise", "clip"] = "raise"  # a decision breaking sum_j y_ij <= v_i
+    # Mean (s) of each passenger's exponential patience: one still waiting when it runs out leaves
+    # unserved (sim/core.py). None: passengers wait for ever, the paper's model.
+    patience_s: PosFloat | None = None
 
     def dispatch_ratio_for(self, fleet: int, spec: int | str | None = None) -> float:
         """dpr for a fleet of ``fleet`` vehicles, given as ``spec`` (e.g. "1.25x"; default: the number).
@@ -73,6 +76,8 @@ class RewardParams(Section):
     # The authors' environment's reading by default: it puts the alpha sweep nearest the paper's Table 1.
     evmt_unit: Literal["max_row_sum", "miles"] = "max_row_sum"
     queue_weights: Literal["arrival_share", "none"] = "arrival_share"
+    # w: each rider who leaves unserved (sim.patience_s) costs w in the PPO reward, -w per abandonment.
+    abandon_weight: NonNegFloat = 0.0
 
 
 # ----------------------------------------------------------------------- evaluate
@@ -83,6 +88,8 @@ class EvalParams(Section):
     # Names are checked against the policy registry by the stages that run them (sim.policies.check_names).
     policies: list[str] = [
         "MaxWeight", "BackPressure", "Proportional", "CostSensitive", "None"]
+    # Test episodes: drawn from the Poisson model, or the held-out weekdays' recorded trips replayed (sim/replay.py).
+    arrivals: Literal["poisson", "replay"] = "poisson"
 
     @field_validator("fleets", "policies")
     @classmethod
@@ -94,11 +101,24 @@ class EvalParams(Section):
         return v
 
 
+# ---------------------------------------------------------------------------- ray
+class RayParams(Section):
+    """Fan-out of training runs and evaluations as Ray tasks (sim/fanout.py)."""
+
+    workers: Annotated[int, Field(ge=1, le=1024)] = 2  # tasks at a time on the local Ray, one core each
+    # An existing Ray cluster ("auto", "ray://host:10001"); None: the RAY_ADDRESS environment variable
+    # if set, else a local Ray on ``workers`` cores, started and stopped by each stage.
+    address: str | None = None
+
+
 # ---------------------------------------------------------------------------- ppo
 class SweepParams(Section):
     alphas: list[NonNegFloat] = [0.01, 0.1, 1.0, 10.0, 100.0, 1000.0]
     fleet: PosInt = 1000
     iterations: PosInt | None = None   # None: the profile's
+    # Training seeds per alpha: one by default (the sweep's six policies already take about half of
+    # the 30-minute budget); the train stage's policies get ``ppo.seeds``.
+    seeds: Annotated[int, Field(ge=1, le=100)] = 1
 
     @field_validator("alphas")
     @classmethod
@@ -118,7 +138,12 @@ class PPOParams(Section):
     lr: PosFloat | None = None
     checkpoint_every: PosInt | None = None
     validation_episodes: PosInt | None = None
-    workers: Annotated[int, Field(ge=1, le=64)] = 2  # training processes run in parallel
+    # Training seeds per fleet: seed, seed + 1, ... (the top-level seed first); the evaluation reports
+    # each and intervals across them (sim/seeds.py).
+    seeds: Annotated[int, Field(ge=1, le=100)] = 3
+    # Where PPO's gradient steps run: auto is cuda when PyTorch sees a GPU, else cpu (sim/train.py).
+    # The rollouts stay on the CPU: one small batch per decision gains nothing from a GPU.
+    device: Literal["auto", "cpu", "cuda"] = "auto"
     sweep: SweepParams = SweepParams()
 
 

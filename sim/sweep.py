@@ -1,13 +1,18 @@
 """Stage ``sweep``: the paper's alpha trade-off (Table 1's PPO rows and Figure 4).
 
-Trains one PPO policy per alpha in ``ppo.sweep.alphas`` at fleet ``ppo.sweep.fleet``
-(``ppo.workers`` in parallel, the ``ppo`` profile with ``ppo.sweep.iterations``),
-into ``models/sweep/alpha_<a>/fleet_<m>/``, then evaluates each beside MaxWeight
+Trains ``ppo.sweep.seeds`` PPO policies per alpha in ``ppo.sweep.alphas`` at fleet
+``ppo.sweep.fleet`` (training seeds ``seed``, ``seed + 1``, ...; Ray tasks, ``ray.workers`` at a
+time; the ``ppo`` profile with ``ppo.sweep.iterations``), into
+``models/sweep/alpha_<a>/fleet_<m>/seed_<s>/``, then evaluates each beside MaxWeight
 on the test episodes of the ``eval`` section (the same passengers as the
 ``evaluate`` stage). Writes ``results/sweep/metrics.json``:
-``{"fleet": m, "alphas": {"<a>": <metrics as in evaluate>}, "baseline": <MaxWeight>, "settings": ...}``,
-and ``results/sweep/summary.json``, its headline (the DVC metric): per alpha the
-average wait, EVMT and both ratios to MaxWeight.
+``{"fleet": m, "alphas": {"<a>": <metrics as in evaluate, with seeds and across_seeds>},
+"baseline": <MaxWeight>, "settings": ...}``, and ``results/sweep/summary.json``, its headline
+(the DVC metric): per alpha the average wait, EVMT and both ratios to MaxWeight.
+
+One seed per alpha by default, where the train stage uses ``ppo.seeds`` (3): six alphas at three
+seeds would take the whole 30-minute budget alone. With its default settings the sweep's
+alpha = 10 policy is the train stage's first seed, bit for bit.
 
 It reads ``ppo.sweep`` rather than the top-level ``alpha``, so
 ``dvc exp run -S alpha=100`` does not rerun it.
@@ -35,32 +40,40 @@ def alpha_dir(alpha: float) -> Path:
 
 
 def main() -> None:
+    from sim import fanout
     from sim.evaluate import BASELINE, evaluate, metrics, policy_factories
     from sim.policies import PolicyConfig
-    from sim.policies.ppo import PPO
-    from sim.train import run_jobs
+    from sim.policies.ppo import PPO, run_dir
     from sim.scenario import load_model_dir
+    from sim.seeds import training_seeds
+    from sim.train import run_jobs
 
     params = params_mod.load()
     sw = params.ppo.sweep
     prepare_outputs(OUT, SUMMARY)
     t0 = time.perf_counter()
+    seeds = training_seeds(params.seed, sw.seeds)
     jobs = [{"params_file": "params.yaml", "model_dir": str(MODEL_DIR), "fleet": sw.fleet, "alpha": a,
-             "out": str(alpha_dir(a) / f"fleet_{sw.fleet}"), "iterations": sw.iterations} for a in sw.alphas]
-    run_jobs(jobs, params.ppo.workers)
-    train_s = time.perf_counter() - t0
+             "seed": s, "out": str(run_dir(alpha_dir(a), sw.fleet, s)), "iterations": sw.iterations}
+            for a in sw.alphas for s in seeds]
+    fan = dict(workers=params.ray.workers, address=params.ray.address)
+    with fanout.session(**fan):
+        run_jobs(jobs, params.ray)
+        train_s = time.perf_counter() - t0
 
-    scenario = load_model_dir(MODEL_DIR)
-    config = PolicyConfig.from_params(params.sim)
-    factories = policy_factories([BASELINE], config)
-    for a in sw.alphas:
-        factories[f"PPO({a:g})"] = lambda sc, _a=a: PPO.load(alpha_dir(_a) / f"fleet_{sc.fleet}" / "policy.pt", sc)
-    ev = params.eval
-    runs = evaluate(scenario, [sw.fleet], factories, ev.episodes, ev.seed, params.sim.horizon_s,
-                    params.sim.rebalance_interval, due_intervals=params.sim.obs_due_intervals,
-                    log=lambda m: print(m, file=sys.stderr))
+        scenario = load_model_dir(MODEL_DIR)
+        config = PolicyConfig.from_params(params.sim)
+        factories: dict = policy_factories([BASELINE], config)
+        for a in sw.alphas:
+            factories[f"PPO({a:g})"] = {
+                s: (lambda sc, _a=a, _s=s: PPO.load(run_dir(alpha_dir(_a), sc.fleet, _s) / "policy.pt", sc))
+                for s in seeds}
+        ev = params.eval
+        runs = evaluate(scenario, [sw.fleet], factories, ev.episodes, ev.seed, params.sim.horizon_s,
+                        params.sim.rebalance_interval, due_intervals=params.sim.obs_due_intervals,
+                        log=lambda m: print(m, file=sys.stderr), patience_s=params.sim.patience_s, **fan)
     settings = {"episodes": ev.episodes, "seed": ev.seed, "profile": params.ppo.profile,
-                "iterations": sw.iterations, "alphas": sw.alphas}
+                "iterations": sw.iterations, "alphas": sw.alphas, "training_seeds": seeds}
     fleet_metrics = metrics(runs, settings)["fleets"][str(sw.fleet)]
     out = {
         "fleet": sw.fleet,

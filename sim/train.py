@@ -37,17 +37,19 @@ epochs; minibatch 128; Adam 3e-4; gamma 0.99; 2 x 256 tanh); ``default`` is
 sized for a whole ``dvc repro`` within 30 minutes on 2 cores (about 8 minutes
 per policy, two trained at a time); ``smoke`` is for tests.
 
-Stage ``train`` (``python -m sim.train``): one policy per fleet in ``eval.fleets``
-at the top-level ``alpha``, into ``models/ppo/fleet_<m>/`` (``policy.pt``, the
-kept policy; ``checkpoint.pt``, the resumable state; ``config.json``, the
-resolved settings), training curves logged with DVCLive into
-``dvclive/train/fleet_<m>/``. A killed run resumes from its last checkpoint
-when restarted with the same settings.
+Stage ``train`` (``python -m sim.train``): ``ppo.seeds`` policies per fleet in
+``eval.fleets`` at the top-level ``alpha``, training seeds ``seed``, ``seed + 1``, ...,
+into ``models/ppo/fleet_<m>/seed_<s>/`` (``policy.pt``, the kept policy;
+``checkpoint.pt``, the resumable state; ``config.json``, the resolved settings),
+training curves logged with DVCLive into ``dvclive/train/fleet_<m>/seed_<s>/``.
+The (fleet, seed) runs are Ray tasks, ``ray.workers`` at a time (:mod:`sim.fanout`).
+A killed run, or a task whose worker died, resumes from its last checkpoint.
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import hashlib
 import json
@@ -63,8 +65,10 @@ from torch import nn
 
 from common.errors import UserError, run_main
 from common.io import dumps_json
+from sim import seeds
 from sim.agent import Agent, RunningMeanStd, load_checkpoint, normalize_obs, save_checkpoint
 from sim.objective import Objective
+from sim.policies.ppo import run_dir
 
 #: Values every profile shares. gamma and the 2 x 256 tanh networks are the paper's (Section 5.3,
 #: Table 3); the rest are CleanRL's PPO defaults, except ent_coef (see the module docstring).
@@ -72,6 +76,7 @@ COMMON: dict = dict(
     anneal_lr=False, gamma=0.99, gae_lambda=0.95, clip_coef=0.2, clip_value=True, ent_coef=0.0, vf_coef=0.5,
     max_grad_norm=0.5, hidden=256, layers=2, norm_obs=True, norm_reward=True, validation_episodes=4,
     validation_seed=10_000,  # validation passengers: seeds far from the test episodes' 0..N-1
+    device="cpu",  # where the gradient steps run (resolved from ppo.device, see resolve_device)
 )
 
 PROFILES: dict[str, dict] = {
@@ -116,6 +121,7 @@ class PPOConfig:
     checkpoint_every: int
     validation_episodes: int
     validation_seed: int
+    device: str = "cpu"
 
     @classmethod
     def from_profile(cls, profile: str, **overrides) -> "PPOConfig":
@@ -164,13 +170,20 @@ class EnvSpec:
     obs_due_intervals: int
     evmt_unit: str
     queue_weights: str
+    patience_s: float | None = None  # sim.patience_s: mean patience (s); None: passengers never leave
+    abandon_weight: float = 0.0  # reward.abandon_weight: reward lost per rider who leaves unserved
 
     def kwargs(self) -> dict:
-        return dataclasses.asdict(self)
+        out = dataclasses.asdict(self)
+        # The patience fields only when set: a run without them keeps its settings, digest and logged params.
+        for key, default in (("patience_s", None), ("abandon_weight", 0.0)):
+            if out[key] == default:
+                del out[key]
+        return out
 
     def objective(self, scenario) -> Objective:
         return Objective.for_scenario(scenario, self.alpha, self.rebalance_interval, self.evmt_unit,
-                                      self.queue_weights)
+                                      self.queue_weights, self.abandon_weight)
 
 
 def iteration_seed(seed: int, iteration: int) -> int:
@@ -181,7 +194,9 @@ def iteration_seed(seed: int, iteration: int) -> int:
 def _validation(scenario, spec: EnvSpec, episodes: int, seed: int):
     from sim.arrivals import episode_seed_sequence, sample_episode
 
-    return [sample_episode(scenario.lam, spec.horizon_s, episode_seed_sequence(seed, e)) for e in range(episodes)]
+    # With the training's patience: checkpoints are chosen on the riders the policy is trained for.
+    return [sample_episode(scenario.lam, spec.horizon_s, episode_seed_sequence(seed, e), spec.patience_s)
+            for e in range(episodes)]
 
 
 def _log_row(live, row: dict) -> None:
@@ -199,11 +214,12 @@ def _run_policy(scenario, policy, arrivals, spec: EnvSpec) -> dict:
     wait = float(np.mean([r.total_wait_min for r in res]))
     evmt = float(np.mean([r.evmt_miles for r in res]))
     cost_wait_s = float(np.mean([r.weighted_wait_s for r in res])) if objective.weighted else wait * 60.0
+    abandoned = float(np.mean([r.abandoned for r in res]))
     return {
         "avg_wait_min": float(np.mean([r.avg_wait_min for r in res])),
         "total_wait_min": wait,
         "evmt_miles": evmt,
-        "cost": objective.episode_cost(cost_wait_s, evmt),
+        "cost": objective.episode_cost(cost_wait_s, evmt, abandoned),
     }
 
 
@@ -248,7 +264,11 @@ def train(
 
     torch.manual_seed(seed)
     agent = Agent(enc.obs_dim, n, choices, config.hidden, config.layers)
-    opt = torch.optim.Adam(agent.parameters(), lr=config.lr, eps=1e-5)
+    # The rollouts (one small batch per decision) run on the CPU copy ``agent``; the gradient steps on
+    # ``learner``, the same network on config.device (itself on the CPU), synced after each update.
+    device = torch.device(config.device)
+    learner = agent if device.type == "cpu" else copy.deepcopy(agent).to(device)
+    opt = torch.optim.Adam(learner.parameters(), lr=config.lr, eps=1e-5)
     gen = torch.Generator().manual_seed(seed)
     obs_rms = RunningMeanStd((enc.obs_dim,)) if config.norm_obs else None
     ret_rms = RunningMeanStd(()) if config.norm_reward else None
@@ -270,6 +290,7 @@ def train(
             log(f"{ckpt_path} holds no training log: starting afresh")
         elif ckpt.get("digest") == digest:
             agent.load_state_dict(ckpt["agent"])
+            learner.load_state_dict(ckpt["agent"])
             opt.load_state_dict(ckpt["optimizer"])
             gen.set_state(ckpt["generator"])
             if obs_rms is not None:
@@ -338,18 +359,18 @@ def train(
         ended[-1] = 1.0  # every episode is truncated at the horizon
         adv, returns = gae(rew_buf, val_buf, next_values, np.zeros((T, B)), ended, config.gamma, config.gae_lambda)
 
-        b_obs = torch.from_numpy(obs_buf.reshape(T * B, -1))
-        b_act = torch.from_numpy(act_buf.reshape(T * B, n))
-        b_logp = torch.from_numpy(logp_buf.reshape(-1))
-        b_adv = torch.from_numpy(adv.reshape(-1).astype(np.float32))
-        b_ret = torch.from_numpy(returns.reshape(-1).astype(np.float32))
-        b_val = torch.from_numpy(val_buf.reshape(-1))
+        b_obs = torch.from_numpy(obs_buf.reshape(T * B, -1)).to(device)
+        b_act = torch.from_numpy(act_buf.reshape(T * B, n)).to(device)
+        b_logp = torch.from_numpy(logp_buf.reshape(-1)).to(device)
+        b_adv = torch.from_numpy(adv.reshape(-1).astype(np.float32)).to(device)
+        b_ret = torch.from_numpy(returns.reshape(-1).astype(np.float32)).to(device)
+        b_val = torch.from_numpy(val_buf.reshape(-1)).to(device)
         stats = {"policy_loss": [], "value_loss": [], "entropy": [], "approx_kl": [], "clipfrac": []}
         for _ in range(config.epochs):
             perm = torch.randperm(T * B, generator=gen)
             for lo in range(0, T * B, config.minibatch):
-                mb = perm[lo : lo + config.minibatch]
-                _, new_logp, entropy, new_v = agent.act(b_obs[mb], b_act[mb])
+                mb = perm[lo : lo + config.minibatch].to(device)
+                _, new_logp, entropy, new_v = learner.act(b_obs[mb], b_act[mb])
                 log_ratio = new_logp - b_logp[mb]
                 ratio = log_ratio.exp()
                 mb_adv = b_adv[mb]
@@ -364,7 +385,7 @@ def train(
                 loss = pg_loss - config.ent_coef * ent + config.vf_coef * v_loss
                 opt.zero_grad()
                 loss.backward()
-                nn.utils.clip_grad_norm_(agent.parameters(), config.max_grad_norm)
+                nn.utils.clip_grad_norm_(learner.parameters(), config.max_grad_norm)
                 opt.step()
                 with torch.no_grad():
                     stats["approx_kl"].append(float(((ratio - 1) - log_ratio).mean()))
@@ -372,6 +393,8 @@ def train(
                 stats["policy_loss"].append(pg_loss.item())
                 stats["value_loss"].append(v_loss.item())
                 stats["entropy"].append(ent.item())
+        if learner is not agent:
+            agent.load_state_dict(learner.state_dict())  # the next rollouts act with the updated weights
 
         wall = time.perf_counter() - t0
         state["iteration"] = it + 1
@@ -413,12 +436,23 @@ def train(
 
 
 # ------------------------------------------------------------------------ stage
+def resolve_device(device: str) -> str:
+    """``ppo.device``: auto is cuda when PyTorch sees a GPU, else cpu; cuda without one is an error."""
+    if device == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if device == "cuda" and not torch.cuda.is_available():
+        raise UserError("ppo.device: cuda, but PyTorch sees no GPU (this torch build: "
+                        f"{torch.__version__}); expected auto or cpu")
+    return device
+
+
 def resolve_config(ppo, iterations: int | None = None) -> PPOConfig:
     """The explicit settings of a run: ``ppo.profile``, then the section's non-null overrides,
-    then ``iterations`` (the sweep's ``ppo.sweep.iterations``) when given."""
+    then ``iterations`` (the sweep's ``ppo.sweep.iterations``) when given, and the device."""
     overrides = ppo.model_dump(include=set(OVERRIDABLE))
     if iterations is not None:
         overrides["iterations"] = iterations
+    overrides["device"] = resolve_device(ppo.device)
     return PPOConfig.from_profile(ppo.profile, **overrides)
 
 
@@ -427,7 +461,8 @@ def spec_from_params(params, fleet: int, alpha: float | None = None, fleet_spec:
     return EnvSpec(alpha=params.alpha if alpha is None else alpha, neighbors=s.neighbors,
                    dispatch_ratio=s.dispatch_ratio_for(fleet, fleet_spec), rebalance_interval=s.rebalance_interval,
                    horizon_s=s.horizon_s, obs_due_intervals=s.obs_due_intervals,
-                   evmt_unit=params.reward.evmt_unit, queue_weights=params.reward.queue_weights)
+                   evmt_unit=params.reward.evmt_unit, queue_weights=params.reward.queue_weights,
+                   patience_s=s.patience_s, abandon_weight=params.reward.abandon_weight)
 
 
 def _job_setup(job: dict):
@@ -457,8 +492,8 @@ def check_jobs(jobs: list[dict]) -> None:
             prepare_outputs(job["live_dir"])
 
 
-def _train_one(job: dict) -> dict:
-    """Train one (fleet, alpha) job in this process; logs with DVCLive when asked.
+def _train_one(job: dict, _shared=None) -> dict:
+    """Train one (fleet, alpha, seed) job in this process; logs with DVCLive when asked.
 
     The DVCLive log is written into a temporary folder and swapped in whole at
     the end (:func:`common.outputs.atomic_outputs`): a run that fails or is
@@ -469,14 +504,15 @@ def _train_one(job: dict) -> dict:
 
     params, config, scenario, spec = _job_setup(job)
     out = Path(job["out"])
-    settings, _digest = run_settings(scenario, spec, config, params.seed)
+    seed = int(job["seed"])
+    settings, _digest = run_settings(scenario, spec, config, seed)
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(dumps_json(settings))
-    tag = f"fleet {job['fleet']}, alpha {job['alpha']:g}"
+    tag = f"fleet {job['fleet']}, alpha {job['alpha']:g}, seed {seed}"
     t0 = time.perf_counter()
 
     def run(live) -> dict:
-        return train(scenario, spec, config, out, params.seed, live=live,
+        return train(scenario, spec, config, out, seed, live=live,
                      log=lambda m: print(f"{tag}: {m}", file=sys.stderr, flush=True))
 
     if job.get("live_dir"):
@@ -485,24 +521,22 @@ def _train_one(job: dict) -> dict:
         with atomic_outputs(job["live_dir"]) as (tmp,):
             live = Live(str(tmp), resume=False, dvcyaml=None, save_dvc_exp=False, report=None)
             live.log_params({"profile": params.ppo.profile, **settings["config"], **settings["spec"],
-                             "seed": params.seed, "fleet": scenario.fleet})
+                             "seed": seed, "fleet": scenario.fleet})
             summary = run(live)
             live.end()
     else:
         summary = run(None)
     summary["wall_s"] = time.perf_counter() - t0
-    summary["job"] = {k: job[k] for k in ("fleet", "alpha")}
+    summary["job"] = {k: job[k] for k in ("fleet", "alpha", "seed")}
     return summary
 
 
-def run_jobs(jobs: list[dict], workers: int) -> list[dict]:
-    check_jobs(jobs)
-    if workers <= 1 or len(jobs) == 1:
-        return [_train_one(j) for j in jobs]
-    import multiprocessing as mp
+def run_jobs(jobs: list[dict], ray_params) -> list[dict]:
+    """Check every job, then train them as Ray tasks (``ray_params``: the ``ray`` section)."""
+    from sim import fanout
 
-    with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
-        return pool.map(_train_one, jobs)
+    check_jobs(jobs)
+    return fanout.run(_train_one, jobs, workers=ray_params.workers, address=ray_params.address)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -524,12 +558,13 @@ def main(argv: list[str] | None = None) -> None:
     sizes = fleets_mod.resolve(list(args.fleets or params.eval.fleets), load_model_dir(args.model_dir))
     alpha = params.alpha if args.alpha is None else args.alpha
     jobs = [{"params_file": args.params, "model_dir": str(args.model_dir), "fleet": m, "fleet_spec": spec,
-             "alpha": alpha, "out": str(args.out / f"fleet_{m}"), "live_dir": str(args.live_dir / f"fleet_{m}")}
-            for spec, m in sizes.items()]
-    summaries = run_jobs(jobs, params.ppo.workers)
+             "alpha": alpha, "seed": seed, "out": str(run_dir(args.out, m, seed)),
+             "live_dir": str(run_dir(args.live_dir, m, seed))}
+            for spec, m in sizes.items() for seed in seeds.training_seeds(params.seed, params.ppo.seeds)]
+    summaries = run_jobs(jobs, params.ray)
     for s in summaries:
         st = s["state"]
-        print(f"fleet {s['job']['fleet']}: {st['iteration']} iterations, {st['decisions']:,} decisions in "
+        print(f"fleet {s['job']['fleet']}, seed {s['job']['seed']}: {st['iteration']} iterations, {st['decisions']:,} decisions in "
               f"{st['elapsed_s']:.0f} s ({st['decisions'] / max(st['elapsed_s'], 1e-9):.0f} decisions/s); "
               f"kept iteration {st['best_iteration']}; first beat MaxWeight on validation at "
               f"{st['first_beat_s'] if st['first_beat_s'] is None else round(st['first_beat_s'])} s", file=sys.stderr)

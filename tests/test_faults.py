@@ -37,6 +37,8 @@ SMALL = {
     "ppo.profile": "smoke",
     "ppo.sweep.alphas": [1.0, 100.0],
     "ppo.sweep.iterations": 2,
+    "ppo.seeds": 1,
+    "ray.workers": 1,  # no Ray: the faults are the stages', and Ray's start-up would double this suite's time
     "eval.episodes": 2,
 }
 OUTPUT_ROOTS = ("data", "results", "reports", "models", "dvclive")

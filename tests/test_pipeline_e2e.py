@@ -16,6 +16,7 @@ import json
 import os
 import shutil
 
+import numpy as np
 import polars as pl
 import pytest
 
@@ -32,6 +33,7 @@ SMALL = {
     "ppo.profile": "smoke",
     "ppo.sweep.alphas": [1.0, 100.0],
     "ppo.sweep.iterations": 2,
+    "ppo.seeds": 2,  # the across-seed statistics need two; the full default (3) adds nothing here
     "eval.episodes": 2,
 }
 PAPER_FUNNEL = pl.read_csv(PAPER_DIR / "cleaning_funnel_dec2019.csv")["rows_remaining"].to_list()
@@ -190,6 +192,10 @@ def test_results_of_every_policy_and_the_sweep(full):
         assert set(met["fleets"][fleet]) == {"PPO", "MaxWeight", "BackPressure", "Proportional", "CostSensitive", "None"}
         ppo = met["fleets"][fleet]["PPO"]
         assert ppo["episodes"] == 2 and ppo["arrivals"] > 40_000
+        # one entry per training seed, and the pooled figure is their mean (equal episodes per seed)
+        assert [s["seed"] for s in ppo["seeds"]] == [0, 1] == ppo["across_seeds"]["seeds"]
+        assert ppo["avg_wait_min"] == pytest.approx(np.mean([s["avg_wait_min"] for s in ppo["seeds"]]), abs=2e-6)
+        assert set(ppo["across_seeds"]["vs_baseline"]) == {"total_wait_min", "avg_wait_min", "evmt_miles"}
     paper = {f: met["fleets"][f]["None"]["paper_episode"] for f in ("1000", "600")}
     assert paper["1000"]["arrivals"] == 46_377  # the paper's test episode, drawn as the authors did
     assert paper["1000"]["avg_wait_min"] == pytest.approx(181.76, rel=0.005)  # the authors' simulator's None
@@ -199,8 +205,9 @@ def test_results_of_every_policy_and_the_sweep(full):
     sweep = json.loads((full / "results/sweep/metrics.json").read_text())
     assert list(sweep["alphas"]) == ["1", "100"] and sweep["fleet"] == 1000
     for fleet in (1000, 600):
-        assert (full / f"models/ppo/fleet_{fleet}/policy.pt").exists()
-        assert (full / f"dvclive/train/fleet_{fleet}/plots/metrics/policy_loss.tsv").exists()
+        for seed in (0, 1):
+            assert (full / f"models/ppo/fleet_{fleet}/seed_{seed}/policy.pt").exists()
+            assert (full / f"dvclive/train/fleet_{fleet}/seed_{seed}/plots/metrics/policy_loss.tsv").exists()
     assert "up to date" in dvc("status", cwd=full).stdout
 
 
@@ -212,6 +219,7 @@ def test_results_report_renders_offline(full, tmp_path):
     assert len(report["svgs"]) >= 6 and all(s["w"] > 100 and s["marks"] > 10 for s in report["svgs"])
     html = (full / "reports/results.html").read_text()
     assert "PPO(10)" in html and "MaxWeight" in html and "α trade-off" in html
+    assert "PPO across training seeds" in html and "P(PPO &lt; MaxWeight)" in html
 
 
 def test_alpha_experiment_reruns_only_what_depends_on_alpha(full):
@@ -237,7 +245,23 @@ def test_a_fleet_relative_to_the_fluid_bound_runs_through_train_and_evaluate(ful
     met = json.loads((full / "results/evaluate/metrics.json").read_text())
     (size,) = met["settings"]["fleet_sizes"].values()
     assert list(met["fleets"]) == [str(size)]
-    assert (full / f"models/ppo/fleet_{size}/policy.pt").exists()
+    assert (full / f"models/ppo/fleet_{size}/seed_0/policy.pt").exists()
     # 1.25 times a bound of about 530 vehicles (the paper's demand and distances), rounded up.
     assert 620 <= size <= 700, size
     assert "Given as <code>1.25x</code>" in (full / "reports/results.html").read_text()
+
+
+def test_replay_of_the_recorded_trips_reruns_only_the_evaluation(full):
+    out = dvc("exp", "run", "-S", "eval.arrivals=replay", cwd=full).stdout
+    ran = {line.split("'")[1] for line in out.splitlines() if line.startswith("Running stage")}
+    assert ran == {"evaluate", "report_results"}, out
+    met = json.loads((full / "results/evaluate/metrics.json").read_text())
+    rep = met["replay"]
+    assert rep["synthetic"] is True and rep["episodes"] == len(rep["days"]) > 0
+    for fleet in met["fleets"]:
+        assert set(rep["fleets"][fleet]) == set(met["fleets"][fleet])  # every policy, PPO included
+        assert len(rep["fleets"][fleet]["PPO"]["seeds"]) == 2
+        ranks = rep["rankings"][fleet]["avg_wait_min"]
+        assert sorted(ranks["poisson"]) == sorted(ranks["replay"]) == sorted(met["fleets"][fleet])
+    html = (full / "reports/results.html").read_text()
+    assert "Recorded trips against the Poisson model" in html and "these recorded trips are synthetic" in html

@@ -101,7 +101,7 @@ def test_smoke_training_writes_loadable_policy(tmp_path, scenario):
         assert "agent" in blob
     info = json.loads((tmp_path / "summary.json").read_text())
     assert info["baseline"]["evmt_miles"] >= 0
-    fleet_dir = tmp_path / "models" / "ppo" / f"fleet_{scenario.fleet}"
+    fleet_dir = tmp_path / "models" / "ppo" / f"fleet_{scenario.fleet}" / "seed_0"
     fleet_dir.mkdir(parents=True)
     (fleet_dir / "policy.pt").write_bytes((tmp_path / "policy.pt").read_bytes())
     policy = make_policy("PPO", scenario, PolicyConfig(models_dir=str(tmp_path / "models")))
@@ -177,7 +177,8 @@ def test_train_stage_resumes_after_sigkill(tmp_path, scenario):
     params["eval"]["fleets"] = [scenario.fleet]
     params["sim"].update(horizon_s=SPEC.horizon_s, neighbors=SPEC.neighbors, obs_due_intervals=SPEC.obs_due_intervals,
                          dispatch_ratio=SPEC.dispatch_ratio)
-    params["ppo"].update(profile="smoke", iterations=40, workers=1)
+    params["ppo"].update(profile="smoke", iterations=40, seeds=1)
+    params["ray"]["workers"] = 1
     (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
 
     def cmd(out):
@@ -185,7 +186,7 @@ def test_train_stage_resumes_after_sigkill(tmp_path, scenario):
                 "--out", str(out), "--live-dir", str(tmp_path / f"live_{out.name}")]
 
     env = {**os.environ, "PYTHONPATH": str(REPO)}
-    ckpt = tmp_path / "killed" / f"fleet_{scenario.fleet}" / "checkpoint.pt"
+    ckpt = tmp_path / "killed" / f"fleet_{scenario.fleet}" / "seed_0" / "checkpoint.pt"
     proc = subprocess.Popen(cmd(tmp_path / "killed"), cwd=REPO, env=env, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
     while not ckpt.exists() and time.time() < deadline and proc.poll() is None:
@@ -201,14 +202,39 @@ def test_train_stage_resumes_after_sigkill(tmp_path, scenario):
     assert "resuming from" in rerun.stderr
     clean = subprocess.run(cmd(tmp_path / "clean"), cwd=REPO, env=env, capture_output=True, text=True)
     assert clean.returncode == 0, clean.stderr[-2000:]
-    wk = weights(tmp_path / "killed" / f"fleet_{scenario.fleet}" / "checkpoint.pt")
-    wc = weights(tmp_path / "clean" / f"fleet_{scenario.fleet}" / "checkpoint.pt")
+    wk = weights(tmp_path / "killed" / f"fleet_{scenario.fleet}" / "seed_0" / "checkpoint.pt")
+    wc = weights(tmp_path / "clean" / f"fleet_{scenario.fleet}" / "seed_0" / "checkpoint.pt")
     assert all(torch.equal(wk[k], wc[k]) for k in wk)
     # The log of the resumed run is rewritten from the checkpoint's history: every iteration once, in order,
     # with the values of the uninterrupted run (wall-clock figures aside).
     def log(name):
-        tsv = tmp_path / name / f"fleet_{scenario.fleet}" / "plots" / "metrics" / "policy_loss.tsv"
+        tsv = tmp_path / name / f"fleet_{scenario.fleet}" / "seed_0" / "plots" / "metrics" / "policy_loss.tsv"
         return [line.split("\t") for line in tsv.read_text().strip().splitlines()[1:]]
 
     assert [int(step) for step, _ in log("live_killed")] == list(range(40))
     assert log("live_killed") == log("live_clean")
+
+
+def test_device_auto_is_the_cpu_without_a_gpu_and_cuda_without_one_is_an_error():
+    from common.errors import UserError
+    from sim.train import resolve_device
+
+    assert resolve_device("cpu") == "cpu"
+    assert resolve_device("auto") == ("cuda" if torch.cuda.is_available() else "cpu")
+    if not torch.cuda.is_available():
+        with pytest.raises(UserError, match="ppo.device: cuda, but PyTorch sees no GPU"):
+            resolve_device("cuda")
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU (the CPU build of torch sees none)")
+def test_training_on_cuda_writes_a_policy_that_acts_on_the_cpu(tmp_path, scenario):
+    cfg = dataclasses.replace(SMOKE, device="cuda")
+    summary = train(scenario, SPEC, cfg, tmp_path, seed=0, log=lambda m: None)
+    assert summary["finished"]
+    policy = PPO.load(tmp_path / "policy.pt", scenario)
+    from sim.arrivals import episode_seed_sequence, sample_episode
+    from sim.runner import run_episodes
+
+    arr = [sample_episode(scenario.lam, SPEC.horizon_s, episode_seed_sequence(0, 0))]
+    (res,) = run_episodes(scenario, policy, arr, SPEC.horizon_s, SPEC.rebalance_interval, due_intervals=2)
+    assert res.arrivals == len(arr[0].time)

@@ -129,3 +129,31 @@ def test_january_stops_in_clean_naming_the_congestion_surcharge(months):
     failed = {r["name"]: r["failed"] for r in funnel["rules"]}
     assert failed["congestion_surcharge"] == steps["manhattan"]
     assert not (months.root / "data/clean/trips.parquet").exists()  # no modelling set of no rows
+
+
+REPLAY_MONTH = 6  # June 2019: ten fitted and ten held-out weekdays, none of them empty
+
+
+def test_a_real_month_replays_its_held_out_days_through_every_benchmark(months):
+    """``eval.arrivals: replay`` on a real month: the recorded trips of its held-out weekdays, exactly
+    as recorded, beside the Poisson episodes, with the two rankings (issue 11, item 3)."""
+    months.start(REPLAY_MONTH)
+    for module in (*BEFORE_ZONES, *AFTER_ZONES):
+        months.stage(module)
+    raw = yaml.safe_load((months.root / "params.yaml").read_text())
+    raw["eval"].update(arrivals="replay", episodes=2, policies=["MaxWeight", "Proportional", "BackPressure", "None"])
+    raw["ray"]["workers"] = 1
+    (months.root / "params.yaml").write_text(yaml.safe_dump(raw, sort_keys=False))
+    months.stage("sim.evaluate")
+    met = months.json("results/evaluate/metrics.json")
+    rep = met["replay"]
+    model = months.json("data/model/model.json")
+    assert rep["synthetic"] is False and rep["data_source"] == "local"
+    assert rep["days"] == model["recorded_trips"]["held_out_days"] and rep["episodes"] == len(rep["days"])
+    for fleet, by_policy in rep["fleets"].items():
+        assert set(by_policy) == {"MaxWeight", "Proportional", "BackPressure", "None"}
+        # every episode lays ten recorded hours end to end: its arrivals are the trips of its days
+        per_day = dict(zip(rep["days"], rep["trips_per_day"]))
+        expected = sum(sum(per_day[d] for d in days) for days in rep["episode_days"]) / rep["episodes"]
+        assert by_policy["None"]["arrivals"] == pytest.approx(expected)
+        assert sorted(rep["rankings"][fleet]["avg_wait_min"]["replay"]) == sorted(by_policy)

@@ -333,8 +333,9 @@ def test_below_the_window_every_category_scales(tmp_path):
 
 
 @pytest.mark.parametrize("kwargs, match", [
-    ({"rows": 400_000, "seed": 0, "year": 2020, "month": 1}, "data.source=tlc"),
-    ({"rows": 400_000, "seed": 0, "month": 11}, "December 2019"),
+    # Any month from February 2009 (the first TLC yellow-trip files of this layout) has a calendar.
+    ({"rows": 400_000, "seed": 0, "year": 2009, "month": 1}, "data.source=tlc"),
+    ({"rows": 400_000, "seed": 0, "month": 13}, "2009-02"),
     ({"rows": 9_999, "seed": 0}, "data.sample_rows"),
     ({"rows": 4e5, "seed": 0}, "data.sample_rows"),
     ({"rows": 400_000, "seed": -1}, "seed"),

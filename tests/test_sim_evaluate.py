@@ -31,6 +31,8 @@ def setup(tmp_path_factory):
     raw["sim"].update(horizon_s=3000, neighbors=3, dispatch_ratio={90: 0.5, 60: 1.0, raw["ppo"]["sweep"]["fleet"]: 0.5})
     raw["eval"].update(episodes=3, fleets=[90, 60],
                        policies=["MaxWeight", "BackPressure", "Proportional", "CostSensitive", "None"])
+    raw["ppo"]["seeds"] = 2
+    raw["ray"]["workers"] = 1  # in this process: these tests need no Ray (tests/test_fanout.py does)
     params = root / "params.yaml"
     params.write_text(yaml.safe_dump(raw))
     return root, model, params
@@ -120,14 +122,20 @@ def test_overrides_and_a_trained_ppo_policy(setup):
     scenario = load_model_dir(model, fleet=60)
     spec = spec_from_params(params, 60)
     assert spec.dispatch_ratio == 1.0  # the fleet's own entry of a per-fleet dispatch_ratio
-    train(scenario, spec, PPOConfig.from_profile("smoke", iterations=1), root / "models" / "ppo" / "fleet_60",
-          seed=0, log=lambda m: None)
+    for seed in (0, 1):  # ppo.seeds = 2: the top-level seed (0), then 1
+        train(scenario, spec, PPOConfig.from_profile("smoke", iterations=1),
+              root / "models" / "ppo" / "fleet_60" / f"seed_{seed}", seed=seed, log=lambda m: None)
     out = setup[0] / "ppo"
     met = _run(setup, out, "--fleets", "60", "--episodes", "2", "--policies", "MaxWeight", "PPO",
                "--models-dir", str(root / "models"))
     m = met["fleets"]["60"]
     assert list(m) == ["MaxWeight", "PPO"] and m["PPO"]["episodes"] == 2
     assert m["PPO"]["arrivals"] == m["MaxWeight"]["arrivals"]  # the same passengers
+    assert [s["seed"] for s in m["PPO"]["seeds"]] == [0, 1] and met["settings"]["training_seeds"] == [0, 1]
+    assert m["PPO"]["seeds"][0]["evmt_miles"] != m["PPO"]["seeds"][1]["evmt_miles"]  # two different policies
+    assert m["PPO"]["evmt_miles"] == pytest.approx(np.mean([s["evmt_miles"] for s in m["PPO"]["seeds"]]), abs=2e-6)
+    rows = list(csv.DictReader((out / "episodes.csv").open()))
+    assert sorted({(r["policy"], r["seed"]) for r in rows}) == [("MaxWeight", ""), ("PPO", "0"), ("PPO", "1")]
     assert sorted(p.name for p in (out / "tables").iterdir()) == ["fleet_60.csv", "fleet_60.md"]
     assert "| PPO (alpha=10) |" in (out / "tables" / "fleet_60.md").read_text()
     with pytest.raises(UserError, match="no trained PPO policy for fleet 90"):

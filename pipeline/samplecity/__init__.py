@@ -44,7 +44,17 @@ How the month is built (all counts at the default 6,896,317 rows):
   the same morning pattern in proportion. Trips outside the window (C) and from the other
   boroughs keep a gravity model of destinations.
 
-With fewer rows (``data.sample_rows``) C shrinks first; below the window's 294,597 rows every
+Any other month (``data.months``, from 2009-02 on) is built the same way on its own calendar
+(:mod:`.dates`): the same categories, the table's weekday rows over the weekdays of its days
+1-21 (always 15) and the weekend rows over its weekends of those days; its days 22 to the end
+carry clean rows at the first three weeks' weekday and weekend rates instead of December's
+quieter holidays, so several months make one stationary demand (October 2019: 362,931 window
+rows, 287,287 of them clean weekday rows). Its random streams are its own
+(``SeedSequence([seed, year, month])``), so a month's file does not depend on the other months;
+December 2019 keeps the master seed's streams and is, alone or among others, the file it
+always was. :func:`generate_months` writes several months into one directory.
+
+With fewer rows (``data.sample_rows``, per month) C shrinks first; below the window's 294,597 rows every
 category shrinks in proportion (:func:`.funnel.category_sizes`), and each zone's trips per pair
 with it (so the published counts are exact only down to 294,597 rows). Rows are written day by
 day, in pickup order within a day, in row groups of about a million rows.
@@ -62,7 +72,8 @@ Modules, in the order :func:`generate` uses them:
 * :mod:`.funnel`: the category sizes of the cleaning funnel, and the kinds of dirt;
 * :mod:`.demand`: the origin-destination pattern of the trips (the published counts, a gravity model);
 * :mod:`.trips`: the fields of a clean trip record (distance, time, fare, surcharges);
-* :mod:`.plan`: the categories spread over the days of December;
+* :mod:`.dates`: the calendar of a month (table, weekend and late days; the days around it);
+* :mod:`.plan`: the categories spread over the days of the month;
 * :mod:`.month`: each day's rows, written into the month's parquet file.
 """
 
@@ -74,6 +85,7 @@ import numpy as np
 
 from common.errors import UserError
 from pipeline import geo
+from pipeline.samplecity.dates import CALIBRATED, FIRST_MONTH, MonthCalendar
 from pipeline.samplecity.demand import (
     GRAVITY_LENGTH_MI, UNPUBLISHED_MAX_TRIPS, build_zone_model, centroids,
 )
@@ -82,28 +94,32 @@ from pipeline.samplecity.geometry import FREE_SEEDS, FT_PER_MI, target_positions
 from pipeline.samplecity.lookup import ISOLATED, id_index, write_lookup
 from pipeline.samplecity.month import TripFacts, write_trips
 from pipeline.samplecity.paper import (
-    CALIBRATED_MONTH, CALIBRATED_YEAR, PAPER_ARRIVALS_10H, TABLE_HOURS, paper_distance_table,
+    CALIBRATED_MONTH, CALIBRATED_YEAR, FULL_MONTH_ROWS, PAPER_ARRIVALS_10H, TABLE_HOURS, paper_distance_table,
     paper_funnel, paper_trip_counts,
 )
-from pipeline.samplecity.plan import plan_month
+from pipeline.samplecity.plan import MonthPlan, expected_funnel, late_day_rows, plan_month
 from pipeline.samplecity.shapefile import write_zones, zone_features
 
-__all__ = ["generate"]
+__all__ = ["generate", "generate_months"]
 
 GENERATOR_VERSION = "2.0"  # 2.0: the published demand replaces the calibrated gravity model
 #: The smallest month accepted (a floor, not a calibration): at 10,000 rows every category is
 #: scaled to 3.4% and the rarest ones are down to a few rows (the table's smallest zone 5, the
 #: rarest dirt kind 3), which still lets every step of the funnel be checked.
 MIN_ROWS = 10_000
+LAST_YEAR = 2100  # as data.year
 STREAMS = ("zones", "model", "plan", "trips")  # one spawned SeedSequence child each, in this order
 
 
-def _check_args(out_dir: Path, rows: object, seed: object, year: object, month: object) -> Path:
-    if (year, month) != (CALIBRATED_YEAR, CALIBRATED_MONTH):
-        raise UserError(
-            f"data.year/data.month: the sample city is calibrated to December 2019 (the paper's month) "
-            f"and cannot make {year}-{month}; use data.source=tlc (download) or data.source=local for other months"
-        )
+def _check_args(out_dir: Path, rows: object, seed: object, months: list, param: str) -> Path:
+    for year, month in months:
+        if isinstance(year, bool) or not isinstance(year, int) or not isinstance(month, int) \
+                or not 1 <= month <= 12 or not FIRST_MONTH <= (year, month) <= (LAST_YEAR, 12):
+            raise UserError(
+                f"{param}: the sample city makes the months from {FIRST_MONTH[0]}-{FIRST_MONTH[1]:02d} to "
+                f"{LAST_YEAR}-12 (it files strays dated 2008-12-31 and 2009-01-01), got {year}-{month}; "
+                "use data.source=tlc (download) or data.source=local for other months"
+            )
     if isinstance(rows, bool) or not isinstance(rows, (int, np.integer)) or rows < MIN_ROWS:
         raise UserError(f"data.sample_rows: expected an integer of at least {MIN_ROWS:,}, got {rows!r}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
@@ -114,35 +130,89 @@ def _check_args(out_dir: Path, rows: object, seed: object, year: object, month: 
     return out_dir
 
 
+def _seeds(seed: int, cal: MonthCalendar | None = None) -> dict[str, np.random.SeedSequence]:
+    """The streams of :data:`STREAMS`: the city's (zones, model) from the master seed; a month's (plan,
+    trips) from the master seed for the calibrated month, from ``[seed, year, month]`` for any other.
+
+    So a month's file depends on the seed, its month and its rows only, not on the other months:
+    December 2019 among several months is the same file as alone.
+    """
+    entropy = seed if cal is None or cal == CALIBRATED else [seed, cal.year, cal.month]
+    return dict(zip(STREAMS, np.random.SeedSequence(entropy).spawn(len(STREAMS))))
+
+
+def _city(out_dir: Path, seed: int):
+    """Write the zone file and the lookup; return the zone features and the zone model (no month in them)."""
+    seeds = _seeds(seed)
+    gdf = zone_features(np.random.default_rng(seeds["zones"]))
+    write_zones(out_dir / "taxi_zones.zip", gdf)
+    write_lookup(out_dir / "taxi_zone_lookup.csv")
+    zm = build_zone_model(gdf, np.random.default_rng(seeds["model"]))
+    return gdf, zm
+
+
+def _month(path: Path, zm, rows: int, seed: int, cal: MonthCalendar):
+    """Write the month ``cal``'s trips to ``path``; return its categories, planned dropoffs and trip facts."""
+    seeds = _seeds(seed, cal)
+    late = None
+    if not cal.december:  # the late days at the first three weeks' rates of the full month
+        full = category_sizes(FULL_MONTH_ROWS)
+        late = round(float(late_day_rows(cal, sum(full.table.values()), full.weekend).sum()))
+    cats = category_sizes(rows, late)
+    dropoffs = zm.table_counts(cats.table)
+    plan = plan_month(cats, dropoffs, np.random.default_rng(seeds["plan"]), cal)
+    trips = write_trips(path, zm, plan, seeds["trips"])
+    if trips.rows != cats.rows:
+        raise RuntimeError(f"sample city wrote {trips.rows} rows for {cal.label}, planned {cats.rows}")
+    return cats, plan, dropoffs, trips
+
+
 def generate(out_dir: Path, *, rows: int, seed: int, year: int = CALIBRATED_YEAR,
              month: int = CALIBRATED_MONTH) -> dict:
     """Write ``trips.parquet``, ``taxi_zones.zip`` and ``taxi_zone_lookup.csv`` into ``out_dir``.
 
     ``rows`` is the month's row count (``data.sample_rows``; the paper's 6,896,317 by default),
-    ``seed`` the master seed. The same arguments give byte-identical files. Returns the facts
-    for the download manifest: category sizes, the funnel the cleaning stage should find, the
-    geometry's residuals and the demand calibration.
+    ``seed`` the master seed; the month is December 2019 (the calibrated one) unless ``year`` and
+    ``month`` say otherwise (:mod:`.dates`). The same arguments give byte-identical files. Returns
+    the facts for the download manifest: category sizes, the funnel the cleaning stage should find,
+    the geometry's residuals and the demand calibration.
     """
-    out_dir = _check_args(out_dir, rows, seed, year, month)
-    seeds = dict(zip(STREAMS, np.random.SeedSequence(int(seed)).spawn(len(STREAMS))))
-    streams = {k: np.random.default_rng(s) for k, s in seeds.items()}
-    cats = category_sizes(int(rows))
-
-    gdf = zone_features(streams["zones"])
-    write_zones(out_dir / "taxi_zones.zip", gdf)
-    write_lookup(out_dir / "taxi_zone_lookup.csv")
-
-    zm = build_zone_model(gdf, streams["model"])
-    dropoffs = zm.table_counts(cats.table)
-    plan = plan_month(cats, dropoffs, streams["plan"])
-    trips = write_trips(out_dir / "trips.parquet", zm, plan, seeds["trips"])
-    if trips.rows != cats.rows:
-        raise RuntimeError(f"sample city wrote {trips.rows} rows, planned {cats.rows}")
-    return _facts(int(rows), int(seed), cats, gdf, dropoffs, trips)
+    out_dir = _check_args(out_dir, rows, seed, [(year, month)], "data.year/data.month")
+    cal = MonthCalendar(year, month)
+    gdf, zm = _city(out_dir, int(seed))
+    cats, plan, dropoffs, trips = _month(out_dir / "trips.parquet", zm, int(rows), int(seed), cal)
+    month_facts = _month_facts(cats, plan, dropoffs, trips)
+    return {**_head(int(rows), int(seed)), "month": cal.label,
+            "categories": month_facts["categories"], "expected_funnel": month_facts["expected_funnel"],
+            "paper_funnel": paper_funnel(), "geometry": _geometry(gdf), "demand": month_facts["demand"]}
 
 
-def _facts(rows: int, seed: int, cats: Categories, gdf, dropoffs: dict[int, np.ndarray],
-           trips: TripFacts) -> dict:
+def generate_months(out_dir: Path, *, rows: int, seed: int, months: list[tuple[int, int]],
+                    trips_dir: str = "trips.parquet") -> dict:
+    """Several months: ``taxi_zones.zip`` and ``taxi_zone_lookup.csv`` into ``out_dir``, and each month's
+    trips (``rows`` rows each) into ``out_dir/trips_dir/YYYY-MM.parquet``, one month at a time.
+
+    A month's file is the one :func:`generate` writes for it alone. Returns the facts: those of
+    the city, and per month (``by_month``) its categories, expected funnel and demand.
+    """
+    out_dir = _check_args(out_dir, rows, seed, list(months), "data.months")
+    gdf, zm = _city(out_dir, int(seed))
+    (out_dir / trips_dir).mkdir()
+    by_month = {}
+    for year, month in months:
+        cal = MonthCalendar(year, month)
+        path = out_dir / trips_dir / f"{cal.label}.parquet"
+        cats, plan, dropoffs, trips = _month(path, zm, int(rows), int(seed), cal)
+        by_month[cal.label] = _month_facts(cats, plan, dropoffs, trips)
+    return {**_head(int(rows), int(seed)), "months": list(by_month), "paper_funnel": paper_funnel(),
+            "geometry": _geometry(gdf), "by_month": by_month}
+
+
+def _head(rows: int, seed: int) -> dict:
+    return {"generator": "pipeline.samplecity", "generator_version": GENERATOR_VERSION, "seed": seed, "rows": rows}
+
+
+def _geometry(gdf) -> dict:
     _, rec = target_positions()
     ids, D = paper_distance_table()
     lat, lon, _ = centroids(gdf)
@@ -151,33 +221,30 @@ def _facts(rows: int, seed: int, cats: Categories, gdf, dropoffs: dict[int, np.n
     target_lat = np.array([rec.lat[rec.ids.index(z)] for z in ids])
     target_lon = np.array([rec.lon[rec.ids.index(z)] for z in ids])
     centroid_error_ft = float(geo.haversine_miles(lat[idx], lon[idx], target_lat, target_lon).max() * FT_PER_MI)
+    return {
+        "embedding_residual_mi": rec.embedding_residual_mi,
+        "recovered_table_residual_mi": rec.table_residual_mi,
+        "sample_table_residual_mi": table_error,
+        "centroid_error_ft": centroid_error_ft,
+        "features": len(gdf),
+        "manhattan_component_zones": len(FREE_SEEDS) + len(ids),
+        "isolated_zones": list(ISOLATED),
+    }
+
+
+def _month_facts(cats: Categories, plan: MonthPlan, dropoffs: dict[int, np.ndarray], trips: TripFacts) -> dict:
     pub_ids, published_trips, published = paper_trip_counts()
     planned = np.array([dropoffs[z][id_index(pub_ids)] for z in pub_ids])  # among the 63 zones
     return {
-        "generator": "pipeline.samplecity",
-        "generator_version": GENERATOR_VERSION,
-        "seed": seed,
-        "rows": rows,
-        "month": f"{CALIBRATED_YEAR}-{CALIBRATED_MONTH:02d}",
         "categories": {
             "outside_window": cats.outside_window,
             "not_manhattan": cats.not_manhattan,
             "dirty": dict(cats.dirty),
             "clean_table_weekdays": sum(cats.table.values()),
-            "clean_weekend_dec1to21": cats.weekend,
-            "clean_dec22to31": cats.holiday,
+            "clean_weekend_dec1to21": cats.weekend,  # other months: of days 1-21
+            "clean_dec22to31": cats.holiday,         # other months: of the 22nd to the end
         },
-        "expected_funnel": cats.funnel(),
-        "paper_funnel": paper_funnel(),
-        "geometry": {
-            "embedding_residual_mi": rec.embedding_residual_mi,
-            "recovered_table_residual_mi": rec.table_residual_mi,
-            "sample_table_residual_mi": table_error,
-            "centroid_error_ft": centroid_error_ft,
-            "features": len(gdf),
-            "manhattan_component_zones": len(FREE_SEEDS) + len(ids),
-            "isolated_zones": list(ISOLATED),
-        },
+        "expected_funnel": expected_funnel(cats, plan),
         "demand": {
             "published_pairs": int(published.sum()),
             "published_pairs_exact": int((planned == published_trips)[published].sum()),

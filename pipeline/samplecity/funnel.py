@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.samplecity.dates import CALIBRATED, STRAY_DAYS, MonthCalendar
 from pipeline.samplecity.paper import paper_demand, paper_funnel
 from pipeline.samplecity.trips import (
     CLEAN_DURATION_S, CONGESTION_SURCHARGE, IMPROVEMENT_SURCHARGE, MTA_TAX, choice, set_total,
@@ -38,7 +39,7 @@ DIRT_MIX = {
     "fare": 0.012,           # fare 0, or a refund with negative fare and total
     "nulls": 0.010,          # VendorID, passenger_count, RatecodeID, store_and_fwd_flag, payment_type null
     "improvement": 0.008,    # improvement_surcharge 0.0 or -0.3
-    "outside_month": 0.005,  # pickup dated 2019-11-30, 2020-01-01 or 2008-12-31
+    "outside_month": 0.005,  # pickup dated on the eve of the month, the next month's 1st, or 2008-12-31
 }
 #: Share of the rows that fail the window or Manhattan step (C, B) that carry some dirt too.
 BACKGROUND_DIRT_RATE = 0.07
@@ -56,8 +57,13 @@ MTA_TAX_DIRT_ZERO_SHARE = 0.8       # MTA tax 0.0; the rest -0.50
 REFUND_SHARE = 0.5                  # fare dirt: a refund (negative fare); the rest fare 0
 MIN_REFUND = 4.0                    # a refund's fare is at least this much below zero
 IMPROVEMENT_DIRT_ZERO_SHARE = 0.7   # improvement surcharge 0.0; the rest -0.30
-#: Dates of pickups outside the month (dirt), with shares.
-OUTSIDE_MONTH = ((dt.date(2019, 11, 30), 0.6), (dt.date(2020, 1, 1), 0.3), (dt.date(2008, 12, 31), 0.1))
+#: Shares of the dates of pickups outside the month (dirt): the eve of the month (2019-11-30 for
+#: December 2019), the first day of the next month (2020-01-01) and a stray (2008-12-31).
+OUTSIDE_MONTH_SHARES = (0.6, 0.3, 0.1)
+
+
+def outside_month_dates(cal: MonthCalendar) -> tuple[dt.date, dt.date, dt.date]:
+    return cal.eve, cal.next_start, STRAY_DAYS[0]
 
 
 # ------------------------------------------------------------------------ the categories
@@ -68,9 +74,9 @@ class Categories:
     outside_window: int          # C: pickup time of day outside 08:00-09:00
     not_manhattan: int           # B: window rows with pickup or dropoff outside Manhattan
     dirty: dict[str, int]        # A2: window Manhattan rows failing one cleaning rule, by kind
-    table: dict[int, int]        # A1: clean weekday rows of 1-21 December, by pickup zone
-    weekend: int                 # A1: clean rows of the weekend days of 1-21 December
-    holiday: int                 # A1: clean rows of 22-31 December
+    table: dict[int, int]        # A1: clean weekday rows of 1-21 December (of days 1-21), by pickup zone
+    weekend: int                 # A1: clean rows of the weekend days of 1-21 December (of days 1-21)
+    holiday: int                 # A1: clean rows of 22-31 December (other months: of the 22nd to the end)
 
     @property
     def window(self) -> int:
@@ -118,13 +124,16 @@ def demand_table() -> dict[int, int]:
     return table
 
 
-def category_sizes(rows: int) -> Categories:
+def category_sizes(rows: int, late: int | None = None) -> Categories:
     """Exact category sizes for a month of ``rows`` rows, calibrated to the paper's funnel.
 
     At the paper's 6,896,317 rows every step of the appendix's funnel is hit exactly. Fewer
     rows shrink the out-of-window category C first, so the calibrated window (and with it the
     exact demand table) survives down to 294,597 rows; below that, every window category is
     scaled down in proportion (C is then empty).
+
+    ``late`` replaces December's holiday rows (36,966) by the clean rows of a month's late days
+    (:func:`.plan.late_day_rows`, months other than December); C takes the rest of ``rows``.
     """
     funnel = paper_funnel()
     table = demand_table()
@@ -136,7 +145,7 @@ def category_sizes(rows: int) -> Categories:
         dirty=dirty,
         table=table,
         weekend=funnel["before_holiday"] - sum(table.values()),
-        holiday=funnel["clean"] - funnel["before_holiday"],
+        holiday=funnel["clean"] - funnel["before_holiday"] if late is None else int(late),
     )
     if rows >= full.window:
         return Categories(rows - full.window, full.not_manhattan, full.dirty, full.table,
@@ -155,15 +164,20 @@ def category_sizes(rows: int) -> Categories:
 
 
 # ------------------------------------------------------------------------------- dirt
-def apply_dirt(rng: np.random.Generator, cols: dict[str, np.ndarray], kinds: np.ndarray, day: dt.date) -> None:
-    """Spoil the rows where ``kinds`` names a kind of :data:`DIRT_MIX` (empty string: clean).
+def apply_dirt(rng: np.random.Generator, cols: dict[str, np.ndarray], kinds: np.ndarray, day: dt.date,
+               cal: MonthCalendar = CALIBRATED) -> None:
+    """Spoil the rows (of ``day`` in the month ``cal``) where ``kinds`` names a kind of
+    :data:`DIRT_MIX` (empty string: clean).
 
     Each kind breaks one cleaning rule; the total is recomputed where a component changes.
     """
     for kind in DIRT_MIX:
         rows = np.flatnonzero(kinds == kind)
         if len(rows):
-            _DIRT[kind](rng, cols, rows, day)
+            if kind == "outside_month":
+                _dirt_outside_month(rng, cols, rows, day, cal)
+            else:
+                _DIRT[kind](rng, cols, rows, day)
 
 
 def background_dirt(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -228,14 +242,14 @@ def _dirt_improvement(rng, cols, rows, day):
     set_total(cols, rows)
 
 
-def _dirt_outside_month(rng, cols, rows, day):
-    dates = np.array([d for d, _ in OUTSIDE_MONTH])
-    pick = choice(rng, (np.arange(len(dates)), np.array([p for _, p in OUTSIDE_MONTH])), len(rows))
+def _dirt_outside_month(rng, cols, rows, day, cal: MonthCalendar):
+    dates = outside_month_dates(cal)
+    pick = choice(rng, (np.arange(len(dates)), np.array(OUTSIDE_MONTH_SHARES)), len(rows))
     cols["day_offset"][rows] = np.array([(d - day).days for d in dates])[pick]
 
 
 _DIRT = {
     "congestion": _dirt_congestion, "passengers": _dirt_passengers, "trip_time": _dirt_trip_time,
     "ratecode": _dirt_ratecode, "distance": _dirt_distance, "mta_tax": _dirt_mta_tax, "fare": _dirt_fare,
-    "nulls": _dirt_nulls, "improvement": _dirt_improvement, "outside_month": _dirt_outside_month,
+    "nulls": _dirt_nulls, "improvement": _dirt_improvement,  # outside_month: the month's dates (apply_dirt)
 }

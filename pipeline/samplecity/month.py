@@ -12,16 +12,14 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.samplecity.dates import MonthCalendar
 from pipeline.samplecity.demand import ZoneModel
 from pipeline.samplecity.funnel import apply_dirt, background_dirt
 from pipeline.samplecity.lookup import (
     N_IDS, QUEENS_AIRPORT_SHARES, UNKNOWN, UNKNOWN_SHARES, id_index, id_vector,
 )
-from pipeline.samplecity.paper import (
-    DEC20, HOLIDAY_DAYS, MONTH_DAYS, MONTH_START, TABLE_DAYS, WEEKEND_DAYS, WINDOW_HOUR, day_index,
-    paper_distance_table,
-)
-from pipeline.samplecity.plan import MONTH_EVE, NEW_YEAR, OUTSIDE_WINDOW_EXTRA, STRAY_DAYS, MonthPlan
+from pipeline.samplecity.paper import WINDOW_HOUR, paper_distance_table
+from pipeline.samplecity.plan import MonthPlan, outside_window_extra_spec
 from pipeline.samplecity.trips import base_trips, choice
 
 #: Relative pickups per hour of day outside the window (hour 8 never drawn): weekdays, weekends
@@ -30,7 +28,7 @@ HOURLY_WEEKDAY = np.array([2.2, 1.3, 0.9, 0.6, 0.6, 0.8, 2.1, 3.9, 0.0, 4.6, 4.5
                            5.1, 4.5, 5.2, 6.1, 6.3, 5.7, 5.4, 5.2, 3.9])
 HOURLY_WEEKEND = np.array([4.0, 3.2, 2.4, 1.7, 1.1, 0.8, 0.8, 1.2, 0.0, 2.6, 3.5, 4.2, 4.6, 4.8, 4.8,
                            4.8, 4.6, 4.9, 5.2, 5.1, 4.6, 4.4, 4.5, 4.2])
-CHRISTMAS = dt.date(2019, 12, 25)  # a weekday with the weekend's hourly profile
+# Christmas (:attr:`.dates.MonthCalendar.christmas`) is a weekday with the weekend's hourly profile.
 
 #: Pickups of rows outside the window: Manhattan, the Queens airports, the other boroughs and
 #: the unknown zones (synthetic shares, Manhattan dominating as for yellow cabs).
@@ -54,8 +52,6 @@ MONEY_COLUMNS = ("fare_amount", "extra", "mta_tax", "tip_amount", "tolls_amount"
                  "total_amount", "congestion_surcharge")
 #: Rows per parquet row group (about a million, as in the TLC's files).
 ROW_GROUP_ROWS = 1 << 20
-#: The day the strays of other years are filed after.
-STRAY_FILING_DAY = dt.date(2019, 12, 15)
 
 
 # --------------------------------------------------------------------------- one day
@@ -103,14 +99,14 @@ def _lull_seconds(rng: np.random.Generator, n: int, lulls) -> np.ndarray:
 
 
 def _table_rows(rng, plan: MonthPlan, day: dt.date):
-    k = TABLE_DAYS.index(day)
+    k = plan.cal.table_days.index(day)
     zones = np.array(sorted(plan.table))
     counts = np.array([plan.table[z][k] for z in zones])
     pu = np.repeat(zones, counts)
     do = np.concatenate([plan.dropoffs[z][k] for z in zones]).astype(np.int64)
     slope = np.repeat([plan.ramp[z][k] for z in zones], counts)
     second = _ramp_seconds(rng, slope)
-    if day == DEC20:
+    if day == plan.cal.dec20:
         lull = pu == LULL_ZONE
         second[lull] = _lull_seconds(rng, int(lull.sum()), DEC20_LULLS_236)
     return pu, do, second
@@ -145,41 +141,43 @@ def day_rows(seed: np.random.SeedSequence, zm: ZoneModel, plan: MonthPlan, day: 
     The window's rows and the other rows draw on separate streams spawned from ``seed``, so the
     window of a month does not depend on how many out-of-window rows it has.
     """
+    cal = plan.cal
     rng, rng_outside = (np.random.default_rng(s) for s in seed.spawn(2))
     groups: list[dict[str, np.ndarray]] = []
     category: list[np.ndarray] = []
 
     def add(pu, do, second, kinds, label, rng=rng):
         cols = base_trips(rng, zm, day, pu, do, second)
-        apply_dirt(rng, cols, kinds, day)
+        apply_dirt(rng, cols, kinds, day, cal)
         groups.append(cols)
         category.append(np.full(len(pu), label, dtype="<U12"))
 
-    inside = MONTH_START <= day < MONTH_START + dt.timedelta(MONTH_DAYS)
-    if day in TABLE_DAYS:
+    inside = cal.contains(day)
+    if day in cal.table_days:
         pu, do, second = _table_rows(rng, plan, day)
         add(pu, do, second, np.full(len(pu), ""), "table")
-    for days, counts, label in ((WEEKEND_DAYS, plan.weekend, "weekend"), (HOLIDAY_DAYS, plan.holiday, "holiday")):
+    for days, counts, label in ((cal.weekend_days, plan.weekend, "weekend"),
+                                (cal.late_days, plan.holiday, "holiday" if cal.december else "late")):
         if day in days:
             n = int(counts[days.index(day)])
             pu = _pickups(rng, zm, n, "manhattan")
             add(pu, zm.sample_destinations(zm.am_cdf, pu, rng), _uniform_window_seconds(rng, n),
                 np.full(n, ""), label)
     if inside:
-        i = day_index(day)
+        i = cal.day_index(day)
         kinds = np.concatenate([np.full(int(c[i]), k) for k, c in plan.dirty.items()])
         pu = _pickups(rng, zm, len(kinds), "manhattan")
         add(pu, zm.sample_destinations(zm.am_cdf, pu, rng), _uniform_window_seconds(rng, len(kinds)), kinds, "dirty")
         n = int(plan.not_manhattan[i])
         pu, do = _not_manhattan(rng, zm, n)
         add(pu, do, _uniform_window_seconds(rng, n), background_dirt(rng, n), "not_manhattan")
-    n = int(plan.outside_window[day_index(day)]) if inside else plan.outside_window_extra.get(day, 0)
+    n = int(plan.outside_window[cal.day_index(day)]) if inside else plan.outside_window_extra.get(day, 0)
     if n:
         r = rng_outside
-        profile = HOURLY_WEEKEND if day.weekday() >= 5 or day == CHRISTMAS else HOURLY_WEEKDAY
+        profile = HOURLY_WEEKEND if day.weekday() >= 5 or day == cal.christmas else HOURLY_WEEKDAY
         if not inside:  # stray dates: all in one hour
             profile = np.zeros(24)
-            profile[OUTSIDE_WINDOW_EXTRA[day][1]] = 1.0
+            profile[outside_window_extra_spec(cal)[day][1]] = 1.0
         hour = choice(r, (np.arange(24), profile), n)
         pu = _pickups(r, zm, n, "any")
         add(pu, zm.sample_destinations(zm.day_cdf, pu, r), hour * 3600 + r.integers(0, 3600, n),
@@ -246,12 +244,10 @@ def to_arrow(cols: dict[str, np.ndarray], day: dt.date):
     return pa.Table.from_arrays(arrays, schema=trips_schema())
 
 
-def calendar() -> list[dt.date]:
-    """Days in file order: the eve of the month, December (with the 2008/2009 strays filed after
-    15 December), then New Year's Day."""
-    days = [MONTH_START + dt.timedelta(d) for d in range(MONTH_DAYS)]
-    mid = days.index(STRAY_FILING_DAY) + 1
-    return [MONTH_EVE] + days[:mid] + list(STRAY_DAYS) + days[mid:] + [NEW_YEAR]
+def calendar(cal: MonthCalendar) -> list[dt.date]:
+    """Days in file order: the eve of the month, the month (with the 2008/2009 strays filed after
+    its 15th), then the first day of the next month (New Year's Day for December)."""
+    return cal.file_order()
 
 
 @dataclass
@@ -273,7 +269,7 @@ def write_trips(path: Path, zm: ZoneModel, plan: MonthPlan, seed: np.random.Seed
     buffer: list = []
     buffered = 0
     with pq.ParquetWriter(path, trips_schema(), compression="snappy") as writer:
-        days = calendar()
+        days = calendar(plan.cal)
         for day, day_seed in zip(days, seed.spawn(len(days))):
             cols = day_rows(day_seed, zm, plan, day)
             if not cols:

@@ -56,7 +56,8 @@ class PolicyConfig:
     backpressure_f: str = "sqrt"  # log | linear | sqrt: shape of f (beta ln(1 + v), beta v, beta sqrt(v))
     costsensitive_time_limit_s: float = 2.0  # HiGHS time limit per decision
     costsensitive_lookahead_intervals: int = 1  # H: CostSensitive counts vehicles due within H intervals
-    models_dir: str = "models"  # where learned policies find their weights (PPO: <models_dir>/ppo/fleet_<m>)
+    models_dir: str = "models"  # where learned policies find their weights (PPO: <models_dir>/ppo/fleet_<m>/seed_<s>)
+    seed: int = 0  # which training seed's weights a learned policy loads
 
     @classmethod
     def from_params(cls, sim, models_dir: str = "models") -> PolicyConfig:

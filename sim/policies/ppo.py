@@ -1,8 +1,9 @@
 """PPO: a trained agent (paper Section 4) behind the policy interface, acting greedily.
 
 The agent is trained by the ``train`` stage (:mod:`sim.train`) for one fleet
-size at a time; the policy for fleet m is read from
-``<models_dir>/ppo/fleet_<m>/policy.pt`` (``PolicyConfig.models_dir``). At
+size and training seed at a time; the policy for fleet m and seed s is read from
+``<models_dir>/ppo/fleet_<m>/seed_<s>/policy.pt`` (``PolicyConfig.models_dir``,
+``PolicyConfig.seed``). At
 each decision it encodes the state as :class:`sim.env.Encoding` does in
 training, takes each node's most likely action, and turns the actions into y.
 torch is imported only when a PPO policy is built, so listing the policies
@@ -20,8 +21,13 @@ from common.errors import UserError
 from sim.policies.base import Policy, PolicyConfig
 
 
-def policy_path(models_dir: str | Path, fleet: int) -> Path:
-    return Path(models_dir) / "ppo" / f"fleet_{fleet}" / "policy.pt"
+def run_dir(root: str | Path, fleet: int, seed: int) -> Path:
+    """The folder of the training run of (fleet, seed) under ``root`` (models/ppo, or an alpha's)."""
+    return Path(root) / f"fleet_{fleet}" / f"seed_{seed}"
+
+
+def policy_path(models_dir: str | Path, fleet: int, seed: int = 0) -> Path:
+    return run_dir(Path(models_dir) / "ppo", fleet, seed) / "policy.pt"
 
 
 class PPO(Policy):
@@ -33,7 +39,7 @@ class PPO(Policy):
 
     def __init__(self, scenario, config: PolicyConfig | None = None):
         config = config or PolicyConfig()
-        self._load(policy_path(config.models_dir, scenario.fleet), scenario)
+        self._load(policy_path(config.models_dir, scenario.fleet, config.seed), scenario)
 
     @classmethod
     def load(cls, path: str | Path, scenario) -> PPO:
@@ -54,7 +60,8 @@ class PPO(Policy):
         from sim.env import Encoding
 
         if not path.exists():
-            raise UserError(f"{path}: no trained PPO policy for fleet {scenario.fleet} (run the train stage)")
+            raise UserError(f"{path}: no trained PPO policy for fleet {scenario.fleet} at this seed "
+                            f"(run the train stage)")
         blob = load_checkpoint(path)
         settings = json.loads(blob["settings"])
         if list(settings["zones"]) != list(scenario.zone_ids):
@@ -71,6 +78,11 @@ class PPO(Policy):
         self._setup(agent, rms, enc)
 
     def _setup(self, agent, obs_rms, encoding) -> None:
+        import torch
+
+        # One thread, as in training: the greedy actions then do not depend on the core count
+        # (a matmul split across threads may round differently and flip a near-tie).
+        torch.set_num_threads(1)
         self.agent = agent.eval()
         self.obs_rms = obs_rms
         self.enc = encoding

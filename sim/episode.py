@@ -1,0 +1,157 @@
+"""What an episode of :mod:`sim.core` reports, and the checks of its state (conservation, Little's law).
+
+Kept apart from the kernels; :mod:`sim.core` re-exports both names. The
+checks read the state arrays of :class:`sim.core.Batch` and need no numba.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    """What one episode reports (waits in seconds unless the name says otherwise)."""
+
+    arrivals: int
+    served: int
+    waiting_at_end: int
+    # every passenger's wait: served (arrival to matching) + abandoned (arrival to leaving) + still waiting (to T)
+    total_wait_s: int
+    served_wait_s: int
+    rebalance_trips: int
+    evmt_miles: float
+    occupied_miles: float
+    decisions: int
+    weighted_wait_s: float  # sum over steps of sum_i w_i q_i (0 unless the sim keeps queue weights)
+    samples_p: np.ndarray  # (decisions, n) p_i at each decision
+    samples_v: np.ndarray  # (decisions, n) v_i at each decision
+    # Patience (``sim.patience_s``); all 0 / False without it.
+    abandoned: int = 0  # passengers who left unserved when their patience ran out
+    abandoned_wait_s: int = 0  # their waits, arrival to leaving (included in total_wait_s)
+    abandoned_by_zone: np.ndarray | None = None  # (n,) of them per origin zone
+    patience: bool = False  # the passengers had a patience: scalars() then reports abandonment
+
+    @property
+    def avg_wait_min(self) -> float:
+        """Total wait over all arrivals (the paper's 'cost of waiting' / passengers)."""
+        return self.total_wait_s / self.arrivals / 60.0 if self.arrivals else 0.0
+
+    @property
+    def total_wait_min(self) -> float:
+        return self.total_wait_s / 60.0
+
+    @property
+    def avg_evmt_per_trip(self) -> float:
+        return self.evmt_miles / self.rebalance_trips if self.rebalance_trips else 0.0
+
+    @property
+    def abandon_rate(self) -> float:
+        """The share of arrivals who left unserved."""
+        return self.abandoned / self.arrivals if self.arrivals else 0.0
+
+    def scalars(self) -> dict[str, float | int]:
+        out = {
+            "arrivals": self.arrivals, "served": self.served, "waiting_at_end": self.waiting_at_end,
+            "avg_wait_min": self.avg_wait_min, "total_wait_min": self.total_wait_min,
+            "rebalance_trips": self.rebalance_trips, "evmt_miles": self.evmt_miles,
+            "avg_evmt_per_trip": self.avg_evmt_per_trip, "occupied_miles": self.occupied_miles,
+            "avg_wait_served_min": self.served_wait_s / self.served / 60.0 if self.served else 0.0,
+        }
+        if self.patience:  # only then: the outputs of a run without patience keep their keys, byte for byte
+            out["abandoned"] = self.abandoned
+            out["abandon_rate"] = self.abandon_rate
+        return out
+
+
+class InvariantError(AssertionError):
+    """The simulator broke conservation or Little's law (a bug in the core)."""
+
+
+def check_invariants(st, net, b: int, fleet: int) -> None:
+    """Conservation of vehicles and passengers, the ring, and Little's law, for episode b.
+
+    ``st``/``net``: the :class:`sim.core.Batch` and :class:`sim.core.Net` of a batch.
+    """
+    from sim.core import (  # the state's layout (not at the top: core imports this)
+        AB_LEN,
+        AB_NEXT,
+        AB_NODE,
+        AB_WAIT,
+        DEADLINE,
+        GONE,
+    )
+
+    def fail(msg: str) -> None:
+        raise InvariantError(f"episode slot {b}, t={int(st.t[b])}: {msg}")
+
+    v, transit = st.v[b], st.in_transit[b]
+    if (v < 0).any() or (transit < 0).any():
+        fail("negative vehicle count")
+    if int(v.sum() + transit.sum()) != fleet:
+        fail(f"vehicles not conserved: {int(v.sum())} idle + {int(transit.sum())} in transit != {fleet}")
+    if not np.array_equal(st.due[b].sum(axis=0, dtype=np.int64), transit):
+        fail("vehicles due in the ring differ from the in-transit counts")
+    p = st.qlen[b]
+    n = len(p)
+    if (p < 0).any():
+        fail("negative queue length")
+    if ((p > 0) & (v > 0)).any():
+        fail("a node has both waiting passengers and idle vehicles after matching")
+    arrived = int(st.ev_ptr[b])
+    counts = st.ab_count[b]
+    left = counts[AB_NODE:]
+    lazy = int(counts[AB_LEN]) > 0
+    if (left < 0).any() or (left.any() and not lazy):
+        fail("passengers abandoned without a deadline")
+    if arrived != int(st.served[b]) + int(left.sum()) + int(st.waiting[b]) or int(p.sum()) != int(st.waiting[b]):
+        fail("passengers not conserved: arrived != served + abandoned + waiting")
+    # ... and node by node: the arrivals at i are its matched trips, those who left it, and its queue.
+    at = np.bincount(st.ev_node[b, :arrived], minlength=n)
+    if not np.array_equal(at, st.x_count[b].sum(axis=1) + left + p):
+        fail("passengers not conserved at a node: arrived != served + abandoned + waiting")
+    if int(st.x_count[b].sum()) != int(st.served[b]):
+        fail("matched trips != served passengers")
+    if np.diag(st.x_count[b]).any() or np.diag(st.y_count[b]).any():
+        fail("a trip from a node to itself")
+    if st.done[b] and arrived != int(st.n_pass[b]):
+        fail("episode ended before every passenger arrived")
+    if lazy:
+        gone = st.ab[b, GONE, :arrived]
+        if int((gone == 2).sum()) != int(left.sum()) or int((gone == 1).sum()) != int(st.served[b]):
+            fail("the matched / abandoned flags disagree with the counts")
+        ptr, end = int(counts[AB_NEXT]), int(counts[AB_LEN])
+        if ptr > end or (ptr < end and int(st.ab[b, DEADLINE, ptr]) <= int(st.t[b])):
+            fail("a deadline that has come was not processed")
+    # Walk each queue head to last: in FCFS order, of its node, p_i still waiting (and, with patience,
+    # some who left, skipped by the matching).
+    steps = int(st.area_steps[b])
+    still = 0
+    for i in range(n):
+        if not p[i]:
+            continue
+        q, prev, count = int(st.head[b, i]), -1, 0
+        for _ in range(arrived):
+            if not 0 <= q < arrived or st.ev_node[b, q] != i or q <= prev:
+                fail(f"queue of node {i} is corrupt")
+            state = int(st.ab[b, GONE, q]) if lazy else 0
+            if state == 1:
+                fail(f"queue of node {i} holds a matched passenger")
+            if state == 0:
+                count += 1
+                still += steps - int(st.ev_time[b, q])  # Little's law: time waited so far
+            prev = q
+            if q == int(st.last[b, i]):
+                break
+            q = int(st.nxt[b, q])
+        if prev != st.last[b, i] or count != p[i]:
+            fail(f"queue of node {i} does not end at its last passenger, or does not hold p_i of them")
+    # Little's law, exactly: sum_t q[t] = waits of the served + of those who left + time waited so far by the rest.
+    served_w, left_w = int(st.wait_served[b]), int(counts[AB_WAIT])
+    if int(st.area[b]) != served_w + left_w + still:
+        fail(f"Little's law: queue area {int(st.area[b])} != waits {served_w} + abandoned {left_w} + {still}")
+    evmt = float((st.y_count[b] * net.dist).sum())
+    if not np.isclose(evmt, float(st.evmt[b]), rtol=1e-9, atol=1e-9):
+        fail(f"EVMT {float(st.evmt[b])} != sum of rebalancing trips x d_ij {evmt}")

@@ -1,0 +1,117 @@
+"""Fan-out of independent jobs (training runs, evaluations of policies) as Ray tasks.
+
+``run(fn, items, workers=..., address=...)`` returns ``[fn(item, shared) for item in items]``,
+in order:
+
+* one item, or ``workers`` = 1 with no cluster named: in this process, and Ray is never imported
+  (so tests and stages that need no fan-out do not pay Ray's start-up);
+* otherwise as Ray tasks of one CPU each: on the cluster at ``address`` (the ``ray.address``
+  param, else the ``RAY_ADDRESS`` environment variable), or on a local Ray of ``workers`` CPUs
+  that this call starts and stops. Nothing is needed beyond ``pip install``: no dashboard, no
+  usage statistics, a small object store.
+
+A task whose worker process dies (killed, out of memory, the node lost) is retried up to
+:data:`MAX_RETRIES` times; a training task then resumes from its last checkpoint
+(:func:`sim.train.train`), so the stage ends with the weights of an unbroken run. An exception
+raised by ``fn`` itself (a UserError, a bug) is not retried: it is raised here as itself, so the
+stage reports it as it would without Ray. ``shared`` is put into Ray's object store once and
+handed to every task (the evaluation's test episodes), instead of once per task.
+
+On a cluster the workers must see the workspace at the same path (a shared file system): the
+tasks read ``data/model`` and write ``models/`` there.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Callable, Sequence
+from typing import Any
+
+#: Retries of a task whose worker died (Ray's own default for tasks is 3).
+MAX_RETRIES = 3
+#: The local Ray's shared-memory object store: the tasks exchange megabytes, not gigabytes
+#: (Ray's default reserves 30% of the machine's memory).
+OBJECT_STORE_BYTES = 256 * 2**20
+
+
+def cluster_address(address: str | None) -> str | None:
+    """The cluster to join: the param, else ``RAY_ADDRESS``, else None (a local Ray)."""
+    return address or os.environ.get("RAY_ADDRESS") or None
+
+
+def uses_ray(n_items: int, workers: int, address: str | None = None) -> bool:
+    return (cluster_address(address) is not None and n_items > 0) or (n_items > 1 and workers > 1)
+
+
+@contextlib.contextmanager
+def session(*, workers: int = 1, address: str | None = None, tasks: int | None = None):
+    """One Ray for every :func:`run` inside the block (a stage that fans out several times pays
+    Ray's start-up once); starts nothing when no fan-out would use Ray (``tasks`` known and 1,
+    or one worker and no cluster)."""
+    if not uses_ray(workers if tasks is None else tasks, workers, address) or _ray_running():
+        yield
+        return
+    _init(workers, address)
+    import ray
+
+    try:
+        yield
+    finally:
+        ray.shutdown()
+
+
+def _ray_running() -> bool:
+    import sys
+
+    return "ray" in sys.modules and sys.modules["ray"].is_initialized()
+
+
+def _init(workers: int, address: str | None) -> None:
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # no telemetry: the machine may have no internet
+    import ray
+
+    cluster = cluster_address(address)
+    if cluster is None:
+        ray.init(num_cpus=workers, include_dashboard=False, configure_logging=False,
+                 object_store_memory=OBJECT_STORE_BYTES, log_to_driver=True)
+    else:
+        ray.init(address=cluster, configure_logging=False, log_to_driver=True)
+
+
+def fanout_task(fn: Callable, item: Any, shared: Any) -> Any:
+    """What a Ray worker runs (its process is titled ray::fanout_task while it does)."""
+    return fn(item, shared)
+
+
+def run(fn: Callable[[Any, Any], Any], items: Sequence[Any], *, workers: int = 1, address: str | None = None,
+        shared: Any = None) -> list[Any]:
+    """``[fn(item, shared) for item in items]``, as Ray tasks when there is more than one at a time."""
+    items = list(items)
+    if not uses_ray(len(items), workers, address):
+        return [fn(item, shared) for item in items]
+    started = not _ray_running()
+    if started:
+        _init(min(workers, len(items)), address)
+    import ray
+
+    try:
+        task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES, retry_exceptions=False)(fanout_task)
+        ref = ray.put(shared)
+        futures = [task.remote(fn, item, ref) for item in items]
+        try:
+            return ray.get(futures)
+        except ray.exceptions.RayTaskError as err:
+            # fn raised: re-raise the original exception (a UserError prints as one line).
+            cause = getattr(err, "cause", None)
+            if isinstance(cause, BaseException):
+                raise cause from None
+            raise
+        except ray.exceptions.RayError as err:  # a worker died more often than retried, a node lost, ...
+            from common.errors import UserError
+
+            raise UserError(f"ray: a task failed {MAX_RETRIES + 1} times without raising "
+                            f"({type(err).__name__}; its log is above)") from None
+    finally:
+        if started:
+            ray.shutdown()
