@@ -64,6 +64,7 @@ sim:
   backpressure_f: sqrt             # log: beta * ln(1 + v) | linear: beta * v | sqrt: beta * sqrt(v)
   costsensitive_time_limit_s: 2.0  # HiGHS time limit per CostSensitive decision
   costsensitive_lookahead_intervals: 1  # H: CostSensitive's v_i = idle + vehicles due within H intervals
+  costsensitive_pairs: all         # all (the paper's complete graph) | surplus_to_short (sparser: for large networks)
   invalid_action: raise            # raise | clip: a decision with sum_j y_ij > v_i is a policy bug
   patience_s: null                 # mean (s) of an exponential patience: unserved riders leave when it runs out; null: never (the paper)
 

@@ -38,20 +38,34 @@ def ordered_pair(v: list) -> list:
     return v
 
 
+#: Parts of an error's location that name a branch of a union type (``int | "all"``), not a key.
+_UNION_TAGS = frozenset({"int", "float", "str", "bool", "list", "dict", "none"})
+
+
+def _key(loc: tuple) -> str:
+    parts = [str(p) for p in loc]
+    return ".".join(p for p in parts if p not in _UNION_TAGS and not any(c in p for c in "[]-'"))
+
+
 def format_errors(exc: ValidationError, path: Path) -> str:
-    """One line: every problem, each naming its key (a message of several lines would be cut by tools)."""
-    problems = []
+    """One line: every problem, each naming its key (a message of several lines would be cut by tools).
+
+    A value that fits no branch of a union (``fit.top_zones``: a number or "all") is one problem,
+    its branches' messages joined by "or"."""
+    problems: dict[str, list[str]] = {}
     for err in exc.errors():
-        key = ".".join(str(p) for p in err["loc"])
+        key = _key(err["loc"])
         if err["type"] == "extra_forbidden":
-            problems.append(f"unknown key '{key}'")
+            problems.setdefault(f"unknown key '{key}'", [])
         elif err["type"] == "missing":
-            problems.append(f"missing key '{key}'")
+            problems.setdefault(f"missing key '{key}'", [])
         else:
             msg = err["msg"].removeprefix("Value error, ")
             got = "" if "got" in msg else f" (got {err.get('input')!r})"  # a validator may quote it itself
-            problems.append(f"'{key}': {msg}{got}" if key else msg)
-    return f"{path}: invalid parameters: " + "; ".join(problems)
+            problems.setdefault(f"'{key}'" if key else "", []).append(f"{msg}{got}")
+    return f"{path}: invalid parameters: " + "; ".join(
+        (f"{head}: {' or '.join(msgs)}" if head else " or ".join(msgs)) if msgs else head
+        for head, msgs in problems.items())
 
 
 def validate(model: type[M], raw: object, path: Path = PARAMS_FILE) -> M:

@@ -47,7 +47,8 @@ class Params(Section):
     @model_validator(mode="after")
     def _across_sections(self) -> "Params":
         # The network has fit.top_zones zones, so a node has at most top_zones - 1 neighbours.
-        if self.sim.neighbors != "all" and self.sim.neighbors > self.fit.top_zones - 1:
+        # With top_zones "all" the network's size is known only from the data: the env checks k there.
+        if self.sim.neighbors != "all" and self.fit.top_zones != "all" and self.sim.neighbors > self.fit.top_zones - 1:
             raise ValueError(
                 f"sim.neighbors ({self.sim.neighbors}) must be at most fit.top_zones - 1 "
                 f"({self.fit.top_zones - 1}): a zone's neighbours are the other zones of the network"

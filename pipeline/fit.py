@@ -144,11 +144,12 @@ def fit_zones(trips: pl.DataFrame, zones: pl.DataFrame, p: FitParams, seed: int,
         .sort(["pickups", "LocationID"], descending=[True, False])
         .with_row_index("rank", offset=1)
     )
-    if ranked.height < p.top_zones:
+    top = ranked.height if p.top_zones == "all" else p.top_zones
+    if ranked.height < top:
         raise UserError(
             f"fit.top_zones is {p.top_zones} but the network has only {ranked.height} zones ({paths.ZONES_TABLE})"
         )
-    selected = ranked.head(p.top_zones)["LocationID"].to_list()
+    selected = ranked.head(top)["LocationID"].to_list()
 
     rows, daily_rows, qq = [], [], {"LocationID": [], "date": [], "p": [], "exponential_s": [], "empirical_s": []}
     by_zone = {k[0]: g for k, g in trips.group_by("PULocationID", maintain_order=True)}
@@ -203,7 +204,7 @@ def fit_zones(trips: pl.DataFrame, zones: pl.DataFrame, p: FitParams, seed: int,
     qq_table = pl.DataFrame(qq, schema=QQ_SCHEMA).with_columns(pl.col("p", "exponential_s", "empirical_s").round(4))
     selection = {
         "zones": selected,
-        "pickups": ranked.head(p.top_zones)["pickups"].to_list(),
+        "pickups": ranked.head(top)["pickups"].to_list(),
         "top_zones": p.top_zones,
         "days": [d.isoformat() for d in dates],
         "window": list(window),

@@ -213,7 +213,9 @@ class ZonesParams(Section):
 
 # ---------------------------------------------------------------------------- fit
 class FitParams(Section):
-    top_zones: Annotated[int, Field(ge=2, le=263)] = 20
+    # The busiest zones the model keeps; "all": every zone of the connected network (64 in Manhattan:
+    # the paper's 63 zones and Randalls Island, 194, which the authors' published matrix leaves out).
+    top_zones: Annotated[int, Field(ge=2, le=263)] | Literal["all"] = 20
     min_arrivals: Annotated[int, Field(ge=5)] = 50
     jitter_ties: bool = True
     # pipeline/holdout.py: the first this many selected weekdays are fitted, the rest held out

@@ -37,6 +37,8 @@ class SimParams(Section):
     backpressure_f: Literal["log", "linear", "sqrt"] = "sqrt"  # f(v) = beta ln(1 + v) | beta v | beta sqrt(v)
     costsensitive_time_limit_s: PosFloat = 2.0  # HiGHS time limit per CostSensitive decision
     costsensitive_lookahead_intervals: Annotated[int, Field(ge=0, le=50)] = 1  # H: v_i = idle + due within H
+    # CostSensitive's program over every pair (the paper's) or only surplus -> short stations (sparser).
+    costsensitive_pairs: Literal["all", "surplus_to_short"] = "all"
     invalid_action: Literal["raise", "clip"] = "raise"  # a decision breaking sum_j y_ij <= v_i
     # Mean (s) of each passenger's exponential patience: one still waiting when it runs out leaves
     # unserved (sim/core.py). None: passengers wait for ever, the paper's model.

@@ -93,6 +93,15 @@ def test_fit_zones_selection_flags_and_rates():
     assert again[0].equals(table) and again[2].equals(qq)
 
 
+def test_top_zones_all_keeps_every_zone_of_the_network():
+    trips = poisson_trips({236: 300, 237: 120, 161: 120, 211: 2, 103: 500})
+    zones = zones_table([236, 237, 161, 211, 103, 4], isolated=(103,))
+    _, _, _, sel = fit_zones(trips, zones, FitParams(top_zones="all"), seed=0, window=WINDOW)
+    # every connected zone (103 is outside the network), busiest first
+    assert set(sel["zones"]) == {236, 237, 161, 211, 4} and sel["zones"][0] == 236 and sel["zones"][-2:] == [211, 4]
+    assert sel["pickups"] == sorted(sel["pickups"], reverse=True) and sel["top_zones"] == "all"
+
+
 def test_too_many_top_zones_is_an_error():
     trips = poisson_trips({236: 50})
     with pytest.raises(UserError, match="fit.top_zones is 20"):

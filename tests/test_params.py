@@ -40,6 +40,7 @@ def test_repository_params_are_valid():
         ("clean.bogus", 1, "unknown key 'clean.bogus'"),
         ("bogus_section", {}, "unknown key 'bogus_section'"),
         ("fit.top_zones", "20", "'fit.top_zones'"),
+        ("fit.top_zones", "every", "'fit.top_zones'"),
         ("fit.top_zones", 1, "'fit.top_zones'.*greater than or equal to 2"),
         ("model.speed_mph", -3.0, "'model.speed_mph'"),
         ("model.distance", "euclid", "'model.distance'"),

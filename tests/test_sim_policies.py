@@ -173,6 +173,39 @@ def test_costsensitive_is_optimal_against_brute_force():
     assert checked > 10 and pol.counts["integral_resolves"] == 0
 
 
+SPARSE = PolicyConfig(costsensitive_pairs="surplus_to_short")
+
+
+def test_the_sparser_program_skips_relays_through_stations_at_their_target():
+    # TRI breaks the triangle inequality (30 > 10 + 15): the full program relays 0 -> 1 -> 2 through
+    # node 1, which sits at v^d; the sparser one may only send from surplus (node 0) to short (node 2).
+    pol = CostSensitive(line_scenario(TRI, fleet=9), SPARSE)
+    assert nonzero(pol.decide(decision([0, 0, 0], [6, 3, 0]))) == {(0, 2): 3}
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(3, 9), st.integers(0, 10_000))
+def test_the_sparser_program_costs_the_same_where_travel_times_are_a_metric(n, seed):
+    rng = np.random.default_rng(seed)
+    xy = rng.integers(0, 40, size=(n, 2))
+    tt = np.abs(xy[:, None, :] - xy[None, :, :]).sum(axis=2) + 1  # city-block distances: a metric, plus 1 s
+    np.fill_diagonal(tt, 0)
+    sc = line_scenario(tt.tolist(), fleet=0)
+    idle = rng.integers(0, 6, n)
+    due = np.zeros((3, n), np.int64)
+    due[0] = rng.integers(0, 3, n)
+    p = np.where(idle == 0, rng.integers(0, 3, n), 0)
+    d = decision(p, idle, due=due)
+    full, sparse = CostSensitive(sc).decide(d), CostSensitive(sc, SPARSE).decide(d)
+    avail = idle + due[0]
+    balance = lambda y: avail + y.sum(axis=0) - y.sum(axis=1)  # noqa: E731
+    assert (sparse.sum(axis=1) <= idle).all() and (sparse >= 0).all()
+    assert int((tt * sparse).sum()) == int((tt * full).sum())  # the same cost, the optimum's
+    vd = desired_vehicles(avail, p)
+    assert (np.minimum(balance(sparse), vd) == np.minimum(balance(full), vd)).all() or (
+        np.maximum(vd - balance(sparse), 0).sum() == np.maximum(vd - balance(full), 0).sum())
+
+
 # ---------------------------------------------------------------------- all
 @st.composite
 def states(draw):

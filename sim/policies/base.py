@@ -56,6 +56,7 @@ class PolicyConfig:
     backpressure_f: str = "sqrt"  # log | linear | sqrt: shape of f (beta ln(1 + v), beta v, beta sqrt(v))
     costsensitive_time_limit_s: float = 2.0  # HiGHS time limit per decision
     costsensitive_lookahead_intervals: int = 1  # H: CostSensitive counts vehicles due within H intervals
+    costsensitive_pairs: str = "all"  # all (the paper's complete graph) | surplus_to_short (the sparser program)
     models_dir: str = "models"  # where learned policies find their weights (PPO: <models_dir>/ppo/fleet_<m>/seed_<s>)
     seed: int = 0  # which training seed's weights a learned policy loads
 
@@ -67,6 +68,7 @@ class PolicyConfig:
             backpressure_pull=sim.backpressure_pull, backpressure_f=sim.backpressure_f,
             costsensitive_time_limit_s=sim.costsensitive_time_limit_s,
             costsensitive_lookahead_intervals=sim.costsensitive_lookahead_intervals,
+            costsensitive_pairs=sim.costsensitive_pairs,
             models_dir=str(models_dir),
         )
 

@@ -26,6 +26,10 @@ reproduces the paper's finding: best waits at fleet 1000, collapse at 600,
 where the unmet passengers exceed M and v^d drops to 0.) Only idle vehicles
 can be moved: y_ij >= 0 integer with sum_j y_ij <= idle_i, over all pairs
 i != j (the paper's program is over the complete graph, not Neighbor(i)).
+``sim.costsensitive_pairs: surplus_to_short`` keeps only the pairs from a
+station above v^d to one below it: an exact reformulation wherever travel times
+obey the triangle inequality (whole-second rounding can break it by a second),
+and a much smaller program on large networks (see benchmarks/bench_sim.py).
 
 Infeasibility. When the idle vehicles cannot lift every station to v^d the
 program above has no solution. We therefore solve its elastic form: one slack
@@ -162,6 +166,11 @@ class CostSensitive(Policy):
     def _program(self, idle, owned, vd, short) -> _Program:
         n = self.n
         pairs = self._pairs[idle[self._pairs[:, 0]] > 0]  # only idle vehicles can leave
+        if self.config.costsensitive_pairs == "surplus_to_short":
+            # The sparser program: only from stations above v^d to stations below it. Sending from a
+            # station at or below v^d only to refill it from elsewhere costs more wherever travel
+            # times obey the triangle inequality, so the optimum rarely differs; far fewer columns.
+            pairs = pairs[(owned[pairs[:, 0]] > vd) & np.isin(pairs[:, 1], short)]
         I, J = pairs[:, 0], pairs[:, 1]
         nv, ns = len(pairs), len(short)
         penalty = float(self.tt.max()) * (float(idle.sum()) + 1.0)
