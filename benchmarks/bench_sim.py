@@ -32,6 +32,7 @@ This prints measured figures; it is not a test.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -77,6 +78,10 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--json", type=Path, help="write the figures to this JSON file")
     ap.add_argument("--warm-cache", action="store_true", help="reuse numba's on-disk cache (compile time ~0)")
     ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--model-dir", type=Path, default=None,
+                    help="a demand model directory (e.g. data/model of a fit.top_zones: all run) instead of "
+                         "the paper-like test scenario")
+    ap.add_argument("--fleet", default=str(FLEET), help="vehicles, or e.g. 1.25x: times the fluid bound")
     args = ap.parse_args(argv)
     cpu = _pin_one_core()
 
@@ -92,14 +97,26 @@ def main(argv: list[str] | None = None) -> dict:
     from tests.scenarios import paper_like_scenario
 
     import_s = time.perf_counter() - t0
-    sc = paper_like_scenario(fleet=FLEET)
-    cfg = PolicyConfig(neighbors=K)
+    if args.model_dir is None:
+        base = paper_like_scenario(fleet=FLEET)
+        label = "paper-like, 20 zones"
+    else:
+        from sim.scenario import load_model_dir
+
+        base = load_model_dir(args.model_dir)
+        label = f"{args.model_dir}, {base.n} zones"
+    from sim.fleets import resolve
+
+    fleet = resolve([args.fleet if args.fleet.endswith("x") else int(args.fleet)], base)
+    fleet = next(iter(fleet.values()))
+    sc = base.with_fleet(fleet)
+    cfg = PolicyConfig(neighbors=min(K, sc.n - 1))
     mw = make_policy("MaxWeight", sc, cfg)
     seed = lambda e: episode_seed_sequence(0, e)
 
     # JIT: the first episode of each compiled path pays for compilation.
     t0 = time.perf_counter()
-    tiny = paper_like_scenario(fleet=FLEET)
+    tiny = sc
     warm = [sample_episode(tiny.lam, 200, seed(0))]
     for name in ("MaxWeight", "BackPressure", "Proportional", "None"):
         run_episodes(tiny, make_policy(name, tiny, cfg), warm, 200, INTERVAL)
@@ -130,7 +147,7 @@ def main(argv: list[str] | None = None) -> dict:
     # are timed alternately, so that a slow spell of a shared machine hits both.
     impatient = sample_episode(sc.lam, HORIZON, seed(0), PATIENCE_S)
     patience = {"patience_s": PATIENCE_S}
-    for m in (FLEET, 600):
+    for m in (fleet, round(0.6 * fleet)):
         scm = sc.with_fleet(m)
         polm, simm = make_policy("MaxWeight", scm, cfg), BatchSim(scm, 1, HORIZON, INTERVAL)
 
@@ -163,8 +180,10 @@ def main(argv: list[str] | None = None) -> dict:
     none_s = best_of(lambda: dynamics_only(make_policy("None", sc, cfg)), args.repeats)
     decisions = HORIZON // INTERVAL
     per_decision = {}
-    for name in BENCHMARKS:
-        pol = make_policy(name, sc, cfg)
+    sparse = dataclasses.replace(cfg, costsensitive_pairs="surplus_to_short")
+    variants = [(name, make_policy(name, sc, cfg)) for name in BENCHMARKS]
+    variants.append(("CostSensitive (surplus_to_short)", make_policy("CostSensitive", sc, sparse)))
+    for name, pol in variants:
         entry = {}
         if pol.kernel_code is not None:
             t = best_of(lambda pol=pol: dynamics_only(pol), args.repeats)
@@ -228,7 +247,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     peak_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     out = {
-        "scenario": "paper-like, 20 zones, m = 1000, 10 h, MaxWeight (k = 15)",
+        "scenario": f"{label}, m = {fleet}, 10 h, MaxWeight (k = {min(K, sc.n - 1)})",
         "cpu_pinned": cpu,
         "arrivals_per_episode": int(arr0.count),
         "import_s": import_s,
@@ -271,7 +290,7 @@ def main(argv: list[str] | None = None) -> dict:
     for name, e in per_decision.items():
         k = f"{e['in_kernel_us']:9.2f}" if "in_kernel_us" in e else "        -"
         print(f"                         {name:<13} {k}   {e['python_interface_us']:10.2f}")
-    for m in (FLEET, 600):
+    for m in (fleet, round(0.6 * fleet)):
         e = patience[str(m)]
         print(f"patience {PATIENCE_S:g} s, m = {m:<5}: {e['with_sim_s_per_s']:12,.0f} sim-s per s with, "
               f"{e['without_sim_s_per_s']:12,.0f} without (x{e['with_over_without_time']:.2f} the time; "
