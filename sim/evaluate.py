@@ -230,23 +230,19 @@ def backpressure_readings(scenario: Scenario, fleets: list[int], config: PolicyC
 
 
 # -------------------------------------------------------------------- replay
-def replay_block(runs: list[Run], replay_runs: list[Run], info: dict, data_source: str | None) -> dict:
-    """``metrics.json["replay"]``: every policy on the recorded trips, and the two rankings side by side.
+def replay_block(replay_runs: list[Run], info: dict, data_source: str | None) -> dict:
+    """``metrics.json["replay"]``: every policy on the recorded trips (the rankings beside the Poisson
+    episodes' are added by :func:`write_outputs`, which has those metrics).
 
     ``data_source`` is the model's ``data.source``: the sample city's recorded trips are synthetic.
     """
-    from sim import replay
-
-    poisson = metrics(runs, {})["fleets"]
-    replayed = metrics(replay_runs, {})["fleets"]
     return {
         "data_source": data_source,
         "synthetic": data_source == "sample",
         **{k: info[k] for k in ("days", "trips_per_day", "window_s", "windows_per_episode", "days_repeat", "trips")},
         "episodes": len(info["episodes"]),
         "episode_days": [e["days"] for e in info["episodes"]],
-        "fleets": replayed,
-        "rankings": {f: replay.rankings(poisson[f], replayed[f]) for f in replayed},
+        "fleets": metrics(replay_runs, {})["fleets"],
     }
 
 
@@ -296,14 +292,16 @@ def _paper_episode(res: EpisodeResult, base: EpisodeResult | None) -> dict:
     return out
 
 
+def _means(cols: dict[str, np.ndarray], keys) -> dict:
+    """The mean of each column (over episodes, or seeds x episodes); None where a value is not finite."""
+    return {key: _r(float(cols[key].mean())) if np.isfinite(cols[key]).all() else None for key in keys}
+
+
 def _run_metrics(run: Run, base: Run | None) -> tuple[dict, dict[str, np.ndarray]]:
     """The usual metric block of one run (means, ci95, solver, paper_episode) and its per-episode columns."""
     cols = _per_episode(run, base)
-    m: dict = {}
     keys = _with_patience(METRICS, run.results)
-    for key in keys:
-        x = cols[key]
-        m[key] = _r(float(x.mean())) if np.isfinite(x).all() else None
+    m: dict = _means(cols, keys)
     m["episodes"] = len(run.results)
     m["ci95"] = {key: _ci95(cols[key]) for key in keys}
     if run.diagnostics:
@@ -328,10 +326,7 @@ def _seeded_metrics(runs: list[Run], base: Run | None, base_cols: dict | None) -
     if len(runs) == 1:  # one seed: its own block (t-intervals across episodes), and the same lists
         return {**per_seed[0][1], "seeds": seeds,
                 "across_seeds": across_seeds(stacked, base_cols, [runs[0].seed])}
-    m: dict = {}
-    for key in keys:
-        x = stacked[key]
-        m[key] = _r(float(x.mean())) if np.isfinite(x).all() else None
+    m: dict = _means(stacked, keys)
     m["episodes"] = len(runs[0].results)
     m["ci95"] = {key: (ci_seeds_episodes(stacked[key]) if np.isfinite(stacked[key]).all() else None)
                  for key in keys}
@@ -509,7 +504,9 @@ def write_outputs(out: Path, runs: list[Run], scenario: Scenario, settings: dict
     met["other_network"] = other_network
     met["backpressure_readings"] = backpressure
     if replay is not None:  # only with eval.arrivals: replay, so that the default run keeps its bytes
-        met["replay"] = replay
+        from sim.replay import rankings
+
+        met["replay"] = {**replay, "rankings": {f: rankings(met["fleets"][f], fm) for f, fm in replay["fleets"].items()}}
     with atomic_outputs(*output_paths(out)) as tmp:
         metrics_json, summary_json, episodes, paths, tables = tmp
         metrics_json.write_text(dumps_json(met))
@@ -587,8 +584,7 @@ def main(argv: list[str] | None = None) -> None:
             replay_runs = evaluate(scenario, fleets, factories, len(replay_arrivals), ev.seed, sp.horizon_s,
                                    sp.rebalance_interval, sp.obs_due_intervals, clip=sp.invalid_action == "clip",
                                    **fan, patience_s=sp.patience_s, arrivals=replay_arrivals)
-            replay = replay_block(runs, replay_runs, replay_info,
-                                  demand_model.read(args.model_dir).info.get("source"))
+            replay = replay_block(replay_runs, replay_info, demand_model.read(args.model_dir).info.get("source"))
     settings = {
         "scenario": str(args.model_dir),
         "zones": list(scenario.zone_ids),
