@@ -84,3 +84,20 @@ def draw_post_matching(draw, st, n: int, v_max: int, p_max: int) -> tuple[np.nda
     p = np.array(draw(st.lists(st.integers(0, p_max), min_size=n, max_size=n)), np.int64)
     p[v > 0] = 0
     return v, p
+
+
+def random_policy(seed: int):
+    """A decision rule for property tests: from each node, a random number (up to its idle vehicles)
+    of vehicles, each to a random other node; ``decide(sim)`` for a one-episode BatchSim."""
+    rng = np.random.default_rng(seed)
+
+    def decide(sim):
+        n, v = sim.n, sim.v[0]
+        y = np.zeros((n, n), np.int64)
+        for i in range(n):
+            for _ in range(int(rng.integers(0, v[i] + 1))):
+                j = int(rng.integers(0, n - 1))
+                y[i, j + (j >= i)] += 1
+        return y
+
+    return decide

@@ -27,7 +27,7 @@ from sim.policies.maxweight import MaxWeight
 from sim.reference import run_reference
 from sim.runner import run_compiled, run_episodes
 from tests.helpers import REPO
-from tests.scenarios import line_scenario, random_scenario
+from tests.scenarios import line_scenario, random_policy, random_scenario
 
 TWO = [[0, 10], [10, 0]]
 NO_MOVE = np.zeros((1, 2, 2), np.int64)
@@ -189,21 +189,6 @@ def reference_with_patience(scenario, arrivals: Arrivals, decide, horizon_s: int
             "longest_wait_s": longest}
 
 
-def _random_policy(seed):
-    rng = np.random.default_rng(seed)
-
-    def decide(sim):
-        n, v = sim.n, sim.v[0]
-        y = np.zeros((n, n), np.int64)
-        for i in range(n):
-            for _ in range(int(rng.integers(0, v[i] + 1))):
-                j = int(rng.integers(0, n - 1))
-                y[i, j + (j >= i)] += 1
-        return y
-
-    return decide
-
-
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     seed=st.integers(0, 10_000), n=st.integers(2, 5), fleet=st.integers(0, 20), horizon=st.integers(1, 600),
@@ -220,7 +205,7 @@ def test_conservation_littles_law_and_reference_agree_with_patience(seed, n, fle
     sim = BatchSim(sc, 1, horizon, interval)
     sim.load(0, arr)
     sim.check_invariants(0)
-    policy, log, left = _random_policy(seed), {}, []
+    policy, log, left = random_policy(seed), {}, []
     while not sim.done[0]:
         y = policy(sim)
         log[int(sim.t[0])] = (sim.p[0].tolist(), sim.v[0].tolist(), y)

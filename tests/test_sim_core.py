@@ -15,8 +15,7 @@ from sim.policies.maxweight import MaxWeight
 from sim.policies.nopolicy import NoRebalancing
 from sim.reference import maxweight_reference, run_reference
 from sim.runner import run_episodes
-from tests.scenarios import paper_like_scenario
-from tests.scenarios import arrivals, line_scenario, random_scenario
+from tests.scenarios import arrivals, line_scenario, paper_like_scenario, random_policy, random_scenario
 
 TWO = [[0, 10], [10, 0]]
 
@@ -111,23 +110,6 @@ def test_invariant_checks_can_fail():
 
 
 # ------------------------------------------------------------------ properties
-def _random_policy(seed):
-    rng = np.random.default_rng(seed)
-
-    def decide(sim):
-        n = sim.n
-        v = sim.v[0]
-        y = np.zeros((n, n), np.int64)
-        for i in range(n):
-            budget = int(rng.integers(0, v[i] + 1))
-            for _ in range(budget):
-                j = int(rng.integers(0, n - 1))
-                y[i, j + (j >= i)] += 1
-        return y
-
-    return decide
-
-
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     seed=st.integers(0, 10_000), n=st.integers(2, 5), fleet=st.integers(0, 25),
@@ -143,7 +125,7 @@ def test_conservation_littles_law_and_reference_agree(seed, n, fleet, horizon, i
     sim.load(0, arr)
     sim.check_invariants(0)
     log = {}
-    policy = _random_policy(seed)
+    policy = random_policy(seed)
 
     def decide(s):
         y = policy(s)
