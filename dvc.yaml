@@ -57,6 +57,8 @@ stages:
     params:
       - borough
       - clean
+      # the span of the bins is the pickup window kept; the bins themselves go on to fit in funnel.json
+      - demand.bins
     outs:
       - data/clean/trips.parquet:
           persist: true
@@ -130,6 +132,9 @@ stages:
       - results/fit/holdout.json:
           cache: false
           persist: true
+      - results/fit/bins.csv:
+          cache: false
+          persist: true
 
   demand:
     cmd: python -m pipeline.demand
@@ -152,6 +157,7 @@ stages:
       - results/fit/selected_zones.json
     params:
       - model
+      # (the time bins come with results/fit/selected_zones.json: fit passes on those clean kept)
       # the fit / held-out split of the recorded trips (recorded_trips.parquet), as pipeline/holdout.py
       - fit.holdout_fit_days
     outs:
@@ -178,6 +184,7 @@ stages:
       - reports/figures.py
       - reports/templates/base.html.j2
       - reports/templates/fits.html.j2
+      - pipeline/fit.py
       - pipeline/geo.py
       - pipeline/holdout.py
       - paper
@@ -190,6 +197,7 @@ stages:
       - results/fit/qq.csv
       - results/fit/selected_zones.json
       - results/fit/holdout.json
+      - results/fit/bins.csv
       - data/zones/zones.csv
       - data/model
     params:

@@ -25,7 +25,6 @@ data:
     lookup: null   # the taxi-zone lookup CSV
 
 clean:
-  window: ["08:00", "09:00"]       # pickup time of day, start inclusive, end exclusive
   trip_time_s: [60, 7200]          # inclusive
   distance_mi: [0.1, 20.0]         # inclusive
   ratecodes: [1]
@@ -35,6 +34,12 @@ clean:
   congestion_surcharge: [2.5]      # [0.0, 2.5] also admits trips without the surcharge
   holiday_cutoff: "2019-12-22"     # keep pickups strictly before this date
   weekdays: [0, 1, 2, 3, 4]        # Monday = 0
+
+demand:
+  # time-of-day bins [start, end), contiguous; the rates are constant within a bin. Default: the paper's
+  # one 8-9 AM bin. Hourly from 06:00 to 22:00: "06:00..22:00/60m" (start..end/step in minutes).
+  # clean keeps the pickups of their span (the first start to the last end).
+  bins: [["08:00", "09:00"]]
 
 zones:
   metric_crs: "EPSG:2263"          # planar CRS in which centroids are computed
@@ -56,8 +61,8 @@ report:
 sim:
   horizon_s: 36000                 # T: a 10-hour episode in 1-second steps
   rebalance_interval: 100          # Delta: seconds between rebalancing decisions (360 per episode)
-  neighbors: all                   # k of Neighbor(i), nearest by travel time; all = n - 1 (see sim/policies)
-  dispatch_ratio: {1000: 0.5, 600: 1.0}  # dpr: share of a node's idle vehicles one RL action sends; per fleet, or one number
+  neighbors: min(30, n-1)          # k of Neighbor(i), nearest by travel time: the authors' 30, capped at n - 1; all = n - 1 (see sim/policies)
+  dispatch_ratio: {"1000": 0.5, "600": 1.0, default: 0.5}  # dpr: share of a node's idle vehicles one RL action sends; per fleet (keys quoted; default: the others), or one number
   obs_due_intervals: 3             # K: observation shows vehicles due in each of the next K intervals
   backpressure_scale_miles: 0.25   # beta (miles) of BackPressure's score f (sim/policies/backpressure.py)
   backpressure_pull: all_before    # waiting (nodes with waiting passengers) | all | all_before (every node)
@@ -93,7 +98,7 @@ ppo:
   device: auto                     # gradient steps on cuda when PyTorch sees a GPU, else cpu (the CPU build here: cpu)
   sweep:                           # the paper's trade-off: one PPO policy per alpha at one fleet size
     alphas: [0.01, 0.1, 1, 10, 100, 1000]
-    fleet: 1000
+    fleet: null                    # null: the first of eval.fleets (vehicles, or e.g. "1.25x")
     iterations: null               # null keeps the profile's value (the main policies' budget, so alpha = 10 is the train stage's first seed)
     seeds: 1                       # training seeds per alpha (one: six alphas at three seeds would not fit the 30-minute budget)
 

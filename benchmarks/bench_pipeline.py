@@ -56,7 +56,8 @@ zones = set(lookup.loc[lookup["Borough"] == "Manhattan", "LocationID"])
 df = pd.read_parquet("data/raw/trips.parquet")
 pu = df["tpep_pickup_datetime"]
 tod = pu.dt.hour * 3600 + pu.dt.minute * 60 + pu.dt.second
-a, b = [t.hour * 3600 + t.minute * 60 for t in p.window_times]
+bins = P.load().demand.bin_seconds
+a, b = bins[0][0], bins[-1][1]  # the span of demand.bins, the pickups clean keeps
 counts = {"raw": len(df)}
 m = (tod >= a) & (tod < b); counts["window"] = int(m.sum())
 m &= df["PULocationID"].isin(zones) & df["DOLocationID"].isin(zones); counts["manhattan"] = int(m.sum())
@@ -92,7 +93,8 @@ files = ["data/raw/trips.parquet"] if len(names) == 1 else [f"data/raw/trips.par
 bounds = [(f"{y:04d}-{m:02d}-01", f"{y + m // 12:04d}-{m % 12 + 1:02d}-01") for y, m in months]
 with open("data/raw/taxi_zone_lookup.csv", newline="") as f:
     zones = sorted(int(r["LocationID"]) for r in csv.DictReader(f) if r["Borough"] == "Manhattan")
-(a, b) = [t.hour * 3600 + t.minute * 60 + t.second for t in p.window_times]
+bins = P.load().demand.bin_seconds
+(a, b) = bins[0][0], bins[-1][1]  # the span of demand.bins, the pickups clean keeps
 ints = lambda xs: ", ".join(str(int(x)) for x in xs)
 cents = lambda c, xs: f"round({c} * 100)::BIGINT IN ({ints(round(x * 100) for x in xs)})"
 rules = " AND ".join([

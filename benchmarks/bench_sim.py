@@ -19,6 +19,9 @@ pinned to one CPU with NUMBA_NUM_THREADS=1:
   episode at a time and batched over 11 episodes, beside MaxWeight through the same Python path;
 * impatient passengers: the dynamics with and without a patience (``sim.patience_s`` =
   600 s) on the same drawn passengers, at m = 1000 and m = 600, best of N each, interleaved;
+* time bins: a 16-hour day of hourly bins (06:00-22:00, a two-peak profile of the same mean
+  rate, tests.scenarios.hourly_day): drawing its passengers per bin, beside one bin's draw over
+  the same 16 hours, and the dynamics of the day under MaxWeight, best of N;
 * the plain pure-Python reference (:mod:`sim.reference`) on the same drawn
   passengers, with a check that it gives identical results.
   ``ratio_vs_reference`` compares like with like (reference time / core
@@ -94,7 +97,7 @@ def main(argv: list[str] | None = None) -> dict:
     from sim.policies.registry import BENCHMARKS, make_policy
     from sim.reference import maxweight_reference, run_reference
     from sim.runner import decision_batch, run_compiled, run_episodes
-    from tests.scenarios import paper_like_scenario
+    from tests.scenarios import hourly_day, paper_like_scenario
 
     import_s = time.perf_counter() - t0
     if args.model_dir is None:
@@ -166,6 +169,37 @@ def main(argv: list[str] | None = None) -> dict:
             "without_sim_s_per_s": HORIZON / min(plain_t), "with_sim_s_per_s": HORIZON / min(patient_t),
             "with_over_without_time": min(patient_t) / min(plain_t), "abandoned": res.abandoned,
             "abandon_rate": res.abandon_rate}
+
+    # Time bins: a day of 16 hourly bins, drawn bin by bin (sim/arrivals.py), and its dynamics.
+    day = hourly_day(sc)
+    day_s = day.span_s
+    draw_day_s = best_of(lambda: sample_episode(day, day_s, seed(1)), args.repeats)
+    draw_day_one_bin_s = best_of(lambda: sample_episode(sc.lam, day_s, seed(1)), args.repeats)
+    arr_day = sample_episode(day, day_s, seed(0))
+    sim_day, mw_day = BatchSim(day, 1, day_s, INTERVAL), make_policy("MaxWeight", day, cfg)
+
+    def day_dynamics():
+        sim_day.load(0, arr_day)
+        run_compiled(sim_day, mw_day)
+
+    # The same passengers on the one-bin network: what keeping each passenger's wait (for the waits
+    # per bin) costs the dynamics.
+    sim_flat, mw_flat = BatchSim(sc, 1, day_s, INTERVAL), make_policy("MaxWeight", sc, cfg)
+
+    def flat_dynamics():
+        sim_flat.load(0, arr_day)
+        run_compiled(sim_flat, mw_flat)
+
+    day_dyn_s, flat_dyn_s = [], []
+    for _ in range(args.repeats):  # alternately, so that a slow spell of a shared machine hits both
+        day_dyn_s.append(best_of(day_dynamics, 1))
+        flat_dyn_s.append(best_of(flat_dynamics, 1))
+    day_dyn_s, flat_dyn_s = min(day_dyn_s), min(flat_dyn_s)
+    sim_day.check_invariants(0)
+    bins = {"bins": day.n_bins, "horizon_s": day_s, "arrivals_per_episode": int(arr_day.count),
+            "sample_arrivals_s": draw_day_s, "sample_arrivals_one_bin_same_horizon_s": draw_day_one_bin_s,
+            "dynamics_only_s": day_dyn_s, "dynamics_only_sim_s_per_s": day_s / day_dyn_s,
+            "same_passengers_one_bin_dynamics_s": flat_dyn_s}
 
     # A batch of 64 episodes.
     sim64 = BatchSim(sc, 64, HORIZON, INTERVAL)
@@ -272,6 +306,7 @@ def main(argv: list[str] | None = None) -> dict:
         "policy_cost_per_decision_us": per_decision,
         "ppo_evaluation": ppo_eval,
         "patience": patience,
+        "time_bins": bins,
         "peak_rss_mib": peak_mib,
         "targets": {"sim_s_per_s": 1_000_000, "ratio_vs_reference": 100},
     }
@@ -295,6 +330,10 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"patience {PATIENCE_S:g} s, m = {m:<5}: {e['with_sim_s_per_s']:12,.0f} sim-s per s with, "
               f"{e['without_sim_s_per_s']:12,.0f} without (x{e['with_over_without_time']:.2f} the time; "
               f"{e['abandoned']} abandoned, {100 * e['abandon_rate']:.1f}%)")
+    print(f"time bins, {bins['bins']} hourly : drawing a {day_s // 3600} h day {draw_day_s * 1e3:.2f} ms "
+          f"({draw_day_one_bin_s * 1e3:.2f} ms for one bin over the same hours); dynamics "
+          f"{day_dyn_s * 1e3:.2f} ms -> {day_s / day_dyn_s:12,.0f} sim-s per s ({arr_day.count} arrivals; "
+          f"{flat_dyn_s * 1e3:.2f} ms for the same passengers without bins)")
     print("PPO evaluation (us per episode-decision, simulation included, Python path):")
     for b in (1, 11):
         print(f"  batch of {b:>2}: PPO {ppo_eval[f'PPO_batch{b}_us_per_decision']:8.1f}, "

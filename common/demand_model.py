@@ -14,7 +14,18 @@ column = destination j):
 ``mean_trip_time_s.csv``     mean observed trip time i -> j, the paper's second matrix (empty if none)
 ``distance_miles.csv``       d_ij, miles (d_ii = 0, all >= 0)
 ``travel_time_s.csv``        t_ij, whole seconds (t_ii = 0, >= 1 off the diagonal)
-``model.json``               ``schema_version``, ``speed_mph`` and the writer's provenance
+``model.json``               ``schema_version``, ``speed_mph``, ``bins`` and the writer's provenance
+
+Time bins (schema version 2). ``model.json``'s ``bins`` lists the model's time-of-day bins,
+contiguous ``[start, end)`` windows (``{"start": "08:00:00", "end": "09:00:00"}``); the rates
+are constant within a bin and change between bins (a non-homogeneous Poisson process with
+piecewise-constant rates). With one bin (the paper's 8-9 AM), ``arrival_rate_per_s.csv`` is its
+rate and, as the paper assumes, it holds over any horizon. With several bins each also names its
+own matrix, ``arrival_rate_per_s_bin<kk>.csv`` (kk = 00, 01, ...), and
+``arrival_rate_per_s.csv`` holds their mean weighted by the bins' lengths (what a reader of one
+matrix, e.g. the fluid bound over the day, wants). An episode then starts at the first bin's start
+and spans at most the bins (:attr:`DemandModel.span_s`). A model built in memory without ``bins``
+has one bin of unstated time.
 
 :func:`write` writes all of them atomically (a failed write leaves the old
 model); :func:`read` validates everything and raises a
@@ -51,7 +62,7 @@ import numpy as np
 from common.errors import UserError
 from common.io import atomic_outputs, read_json, read_matrix_csv, write_json, write_matrix_csv
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: time bins (``bins`` in model.json, one rate matrix per bin when several)
 
 ZONES_FILE = "zones.csv"
 RATE_FILE = "arrival_rate_per_s.csv"
@@ -62,6 +73,46 @@ TRAVEL_TIME_FILE = "travel_time_s.csv"
 MODEL_FILE = "model.json"
 RECORDED_FILE = "recorded_trips.parquet"
 RECORDED_KEY = "recorded_trips"  # its entry in model.json
+BINS_KEY = "bins"  # its entry in model.json
+DAY_S = 86_400
+
+
+def bin_rate_file(k: int) -> str:
+    """The rate matrix of bin ``k`` (written only when a model has several bins)."""
+    return f"arrival_rate_per_s_bin{k:02d}.csv"
+
+
+def clock(seconds: int) -> str:
+    """Seconds after midnight as HH:MM:SS (24:00:00 for the end of the day)."""
+    return f"{seconds // 3600:02d}:{seconds % 3600 // 60:02d}:{seconds % 60:02d}"
+
+
+def parse_clock(text: object, where: str) -> int:
+    """HH:MM or HH:MM:SS (00:00 to 24:00) as seconds after midnight."""
+    parts = text.split(":") if isinstance(text, str) else []
+    try:
+        h, m, sec = (int(x) for x in (parts + ["0"])[:3]) if len(parts) in (2, 3) else (None,) * 3
+    except ValueError:
+        h = None
+    if h is None or not (0 <= m < 60 and 0 <= sec < 60) or not 0 <= h * 3600 + m * 60 + sec <= DAY_S:
+        raise UserError(f"{where}: expected a time of day HH:MM or HH:MM:SS (00:00 to 24:00), got {text!r}")
+    return h * 3600 + m * 60 + sec
+
+
+def validate_bins(bins: tuple[tuple[int, int], ...], where: str) -> None:
+    """Bins are contiguous [start, end) windows of whole seconds within one day, in time order."""
+    for k, (a, b) in enumerate(bins):
+        if not (isinstance(a, (int, np.integer)) and isinstance(b, (int, np.integer)) and 0 <= a < b <= DAY_S):
+            raise UserError(f"{where}: bin {k} [{a}, {b}) must be whole seconds with 0 <= start < end <= {DAY_S}")
+        if k and bins[k - 1][1] != a:
+            raise UserError(f"{where}: bin {k} starts at {clock(a)}, not where bin {k - 1} ends "
+                            f"({clock(bins[k - 1][1])}); bins must be contiguous and in time order")
+
+
+def mean_rate(bins: tuple[tuple[int, int], ...], bin_rates: np.ndarray) -> np.ndarray:
+    """The bins' rates averaged with their lengths as weights (the day's mean lambda_ij)."""
+    w = np.array([b - a for a, b in bins], dtype=np.float64)
+    return np.tensordot(w / w.sum(), np.asarray(bin_rates, dtype=np.float64), axes=1)
 
 #: Every file of a model directory, in writing order.
 FILES = (RATE_FILE, INTERARRIVAL_FILE, TRIP_TIME_FILE, DISTANCE_FILE, TRAVEL_TIME_FILE, ZONES_FILE, MODEL_FILE)
@@ -95,10 +146,33 @@ class DemandModel:
     mean_trip_time: np.ndarray | None = None  # (n, n) seconds, NaN where no trip was observed
     info: dict = field(default_factory=dict)  # provenance written into model.json
     recorded: RecordedTrips | None = None  # written when given; read back by read_recorded, not by read
+    bins: tuple[tuple[int, int], ...] = ()  # [start, end) seconds after midnight; () = one bin of unstated time
+    bin_rates: np.ndarray | None = None  # (B, n, n) lambda_ij(b), with B = len(bins) >= 2; None with one bin
 
     @property
     def n(self) -> int:
         return len(self.zone_ids)
+
+    @property
+    def n_bins(self) -> int:
+        return max(1, len(self.bins))
+
+    @property
+    def rates(self) -> np.ndarray:
+        """(B, n, n): lambda_ij(b) per bin (one bin: ``rate[None]``)."""
+        return self.rate[None] if self.bin_rates is None else self.bin_rates
+
+    @property
+    def bin_offsets_s(self) -> np.ndarray:
+        """(B,) int64: each bin's start in seconds after the first bin's start (episode time)."""
+        if not self.bins:
+            return np.zeros(1, dtype=np.int64)
+        return np.array([a - self.bins[0][0] for a, _ in self.bins], dtype=np.int64)
+
+    @property
+    def span_s(self) -> int | None:
+        """Seconds from the first bin's start to the last bin's end; None with one bin (any horizon)."""
+        return None if self.n_bins == 1 else int(self.bins[-1][1] - self.bins[0][0])
 
     def validate(self, where: str = "demand model") -> DemandModel:
         """Check shapes and values; return self (the reader's checks, for a model built in memory)."""
@@ -111,6 +185,7 @@ class DemandModel:
             if np.shape(arr) != (n, n):
                 raise UserError(f"{where}: {name} has shape {np.shape(arr)}, expected {(n, n)}")
         validate_rates(self.rate, where)
+        self._validate_bins(where)
         validate_travel_times(self.travel_time, where)
         validate_distances(self.distance, where)
         _check_speed(self.speed_mph, where)
@@ -120,6 +195,23 @@ class DemandModel:
                 raise UserError(f"{where}: the recorded trips' window_s {self.recorded.window_s} is not the "
                                 f"model's {self.info['window_s']}")
         return self
+
+
+    def _validate_bins(self, where: str) -> None:
+        validate_bins(self.bins, where)
+        if self.bin_rates is None:
+            if len(self.bins) > 1:
+                raise UserError(f"{where}: {len(self.bins)} bins but no rate matrix per bin (bin_rates)")
+            return
+        n, shape = self.n, np.shape(self.bin_rates)
+        if len(self.bins) < 2 or shape != (len(self.bins), n, n):
+            raise UserError(f"{where}: bin_rates has shape {shape}, expected ({len(self.bins)}, {n}, {n}) "
+                            "for two or more bins (one bin: rate alone)")
+        for k, lam in enumerate(self.bin_rates):
+            validate_rates(lam, f"{where} (bin {k}, {clock(self.bins[k][0])}-{clock(self.bins[k][1])})",
+                           allow_all_zero=True)
+        if not np.allclose(self.rate, mean_rate(self.bins, self.bin_rates), rtol=1e-12, atol=0.0):
+            raise UserError(f"{where}: rate must be the bins' length-weighted mean rate (common.demand_model.mean_rate)")
 
 
 # ------------------------------------------------------------------- recorded trips
@@ -221,7 +313,7 @@ def _first_unsorted(keys: list[np.ndarray]) -> int | None:
 
 
 # ------------------------------------------------------------------- checks
-def validate_rates(lam: np.ndarray, where: str) -> None:
+def validate_rates(lam: np.ndarray, where: str, allow_all_zero: bool = False) -> None:
     if np.isnan(lam).any():
         i, j = np.argwhere(np.isnan(lam))[0]
         raise UserError(f"{where}: arrival rate is missing (NaN) at row {i}, column {j}")
@@ -232,7 +324,7 @@ def validate_rates(lam: np.ndarray, where: str) -> None:
         raise UserError(f"{where}: negative arrival rate {lam[i, j]} at row {i}, column {j}")
     if (np.diag(lam) != 0).any():
         raise UserError(f"{where}: lambda_ii must be 0 (no trips within a zone)")
-    if lam.sum() <= 0:
+    if lam.sum() <= 0 and not allow_all_zero:
         raise UserError(f"{where}: every arrival rate is 0")
 
 
@@ -299,16 +391,29 @@ def write_all(models: list[tuple[DemandModel, str | Path]]) -> list[Path]:
     """Validate every model, then write them all as one unit (all directories or none)."""
     for model, out_dir in models:
         model.validate(str(out_dir))
-    plan = [(model, Path(d), FILES + ((RECORDED_FILE,) if model.recorded is not None else ())) for model, d in models]
+    plan = [(model, Path(d), FILES + _bin_files(model) + ((RECORDED_FILE,) if model.recorded is not None else ()))
+            for model, d in models]
     with atomic_outputs(*(d / name for _, d, names in plan for name in names)) as tmp:
         k = 0
         for model, _, names in plan:
             _write_files(model, dict(zip(names, tmp[k:k + len(names)])))
             k += len(names)
-        for model, d, _ in plan:  # a model without recorded trips keeps no older model's table beside it
-            if model.recorded is None:
-                (d / RECORDED_FILE).unlink(missing_ok=True)
+        for model, d, names in plan:  # no older model's table or bin matrices stay beside a new model
+            # every bin file, 100 bins and more (3 digits) included
+            stale = [p for p in d.glob(bin_rate_file(0).replace("00", "[0-9]*")) if p.name not in names]
+            for path in stale + ([d / RECORDED_FILE] if model.recorded is None else []):
+                path.unlink(missing_ok=True)
     return [d for _, d, _ in plan]
+
+
+def _bin_files(model: DemandModel) -> tuple[str, ...]:
+    return tuple(bin_rate_file(k) for k in range(len(model.bins))) if model.bin_rates is not None else ()
+
+
+def _bins_entry(model: DemandModel) -> list[dict]:
+    files = _bin_files(model)
+    return [{"start": clock(a), "end": clock(b), **({"file": files[k]} if files else {})}
+            for k, (a, b) in enumerate(model.bins)]
 
 
 def write_recorded(path: str | Path, rec: RecordedTrips) -> None:
@@ -329,6 +434,9 @@ def _write_files(model: DemandModel, f: dict[str, Path]) -> None:
         trip = np.full((model.n, model.n), np.nan)
     meta = {"schema_version": SCHEMA_VERSION, **model.info}
     meta["speed_mph"] = float(model.speed_mph)  # keeps its place when info already holds it
+    meta[BINS_KEY] = _bins_entry(model)
+    for k, name in enumerate(_bin_files(model)):
+        write_matrix_csv(f[name], ids, model.bin_rates[k], RATE_FMT)
     if model.recorded is not None:
         meta[RECORDED_KEY] = model.recorded.summary()
         write_recorded(f[RECORDED_FILE], model.recorded)
@@ -400,10 +508,31 @@ def read(model_dir: str | Path) -> DemandModel:
             "(rerun the demand stage)")
     speed = _check_speed(meta.get("speed_mph"), str(path))
     trip = _read_square(d / TRIP_TIME_FILE, ids)
+    bins, bin_rates = _read_bins(d, meta, ids)
     return DemandModel(
         zone_ids=ids, names=names, lat=lat, lon=lon, pickups=pickups, rate=lam.astype(np.float64),
         distance=dist.astype(np.float64), travel_time=tt, speed_mph=speed, mean_trip_time=trip, info=meta,
-    )
+        bins=bins, bin_rates=bin_rates,
+    ).validate(str(d))
+
+
+def _read_bins(d: Path, meta: dict, ids: tuple[int, ...]) -> tuple[tuple[tuple[int, int], ...], np.ndarray | None]:
+    """model.json's ``bins`` and, with several, each bin's rate matrix."""
+    where = f"{d / MODEL_FILE}: '{BINS_KEY}'"
+    entry = meta.get(BINS_KEY)
+    if not isinstance(entry, list) or not all(isinstance(b, dict) for b in entry):
+        raise UserError(f"{where} must be a list of {{\"start\": ..., \"end\": ...}} objects, got {entry!r}")
+    bins = tuple((parse_clock(b.get("start"), f"{where}[{k}].start"), parse_clock(b.get("end"), f"{where}[{k}].end"))
+                 for k, b in enumerate(entry))
+    validate_bins(bins, where)
+    if len(bins) < 2:
+        return bins, None
+    rates = []
+    for k, b in enumerate(entry):
+        if b.get("file") != bin_rate_file(k):
+            raise UserError(f"{where}[{k}].file must be {bin_rate_file(k)!r}, got {b.get('file')!r}")
+        rates.append(_read_square(d / bin_rate_file(k), ids).astype(np.float64))
+    return bins, np.stack(rates)
 
 
 def _recorded_entry(entry: object, path: Path) -> tuple[int, tuple[dt.date, ...], tuple[dt.date, ...], int]:

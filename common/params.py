@@ -61,7 +61,10 @@ def format_errors(exc: ValidationError, path: Path) -> str:
             problems.setdefault(f"missing key '{key}'", [])
         else:
             msg = err["msg"].removeprefix("Value error, ")
-            got = "" if "got" in msg else f" (got {err.get('input')!r})"  # a validator may quote it itself
+            # A validator may quote the value itself; a check across keys gets their whole section as
+            # input, which is no value to quote (its message names the keys).
+            quoted = "got" in msg or isinstance(err.get("input"), dict)
+            got = "" if quoted else f" (got {err.get('input')!r})"
             problems.setdefault(f"'{key}'" if key else "", []).append(f"{msg}{got}")
     return f"{path}: invalid parameters: " + "; ".join(
         (f"{head}: {' or '.join(msgs)}" if head else " or ".join(msgs)) if msgs else head

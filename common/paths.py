@@ -15,7 +15,7 @@ RAW_LOOKUP = RAW_DIR / "taxi_zone_lookup.csv"  # LocationID -> Borough, Zone, se
 RAW_MANIFEST = RAW_DIR / "manifest.json"       # source, month, checksums of the three files
 CACHE_DIR = Path("data/cache")                 # partial downloads, outside the atomic data/raw on purpose
 
-CLEAN_TRIPS = Path("data/clean/trips.parquet")  # the modelling set: clean weekday window trips
+CLEAN_TRIPS = Path("data/clean/trips.parquet")  # the modelling set: clean weekday trips in the bins' span
 FUNNEL = Path("results/clean/funnel.json")      # rows left after each cleaning step
 DAILY_COUNTS = Path("results/clean/daily_counts.csv")  # clean window trips per date (all days)
 
@@ -29,6 +29,7 @@ FIT_DAILY = FIT_DIR / "daily_means.csv"         # per zone and weekday: arrivals
 FIT_QQ = FIT_DIR / "qq.csv"                     # per zone: empirical vs exponential quantiles
 FIT_SELECTED = FIT_DIR / "selected_zones.json"  # the top zones by demand, in demand order
 FIT_HOLDOUT = FIT_DIR / "holdout.json"  # the model's prediction of held-out days (pipeline/holdout.py)
+FIT_BINS = FIT_DIR / "bins.csv"                 # per zone and time bin: the fits and the constant-rate tests
 
 MODEL_DIR = Path("data/model")                  # the calibrated demand model (format: common.demand_model)
 MODEL_ALT_DIR = Path("data/model_alt")          # the same demand on the other model.distance reading

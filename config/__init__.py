@@ -20,7 +20,7 @@ from pydantic import Field, model_validator
 from common import params as common_params
 from common.params import NonNegFloat, PARAMS_FILE, Section
 from pipeline.schema import (
-    CleanParams, DataParams, FitParams, ModelParams, ZonesParams,
+    CleanParams, DataParams, DemandParams, FitParams, ModelParams, ZonesParams,
 )
 from reports.schema import ReportParams
 from sim.schema import EvalParams, PPOParams, RayParams, RewardParams, SimParams
@@ -34,6 +34,7 @@ class Params(Section):
     borough: str = "Manhattan"
     data: DataParams
     clean: CleanParams = CleanParams()
+    demand: DemandParams = DemandParams()
     zones: ZonesParams = ZonesParams()
     fit: FitParams = FitParams()
     model: ModelParams = ModelParams()
@@ -48,7 +49,8 @@ class Params(Section):
     def _across_sections(self) -> "Params":
         # The network has fit.top_zones zones, so a node has at most top_zones - 1 neighbours.
         # With top_zones "all" the network's size is known only from the data: the env checks k there.
-        if self.sim.neighbors != "all" and self.fit.top_zones != "all" and self.sim.neighbors > self.fit.top_zones - 1:
+        if isinstance(self.sim.neighbors, int) and self.fit.top_zones != "all" and \
+                self.sim.neighbors > self.fit.top_zones - 1:
             raise ValueError(
                 f"sim.neighbors ({self.sim.neighbors}) must be at most fit.top_zones - 1 "
                 f"({self.fit.top_zones - 1}): a zone's neighbours are the other zones of the network"
@@ -56,11 +58,18 @@ class Params(Section):
         if isinstance(self.sim.dispatch_ratio, dict):
             # The fleets PPO is trained for: eval.fleets when PPO is evaluated, and the sweep's fleet.
             trained = list(dict.fromkeys([*(self.eval.fleets if "PPO" in self.eval.policies else []),
-                                          self.ppo.sweep.fleet]))
-            if missing := [m for m in trained if m not in self.sim.dispatch_ratio]:
+                                          self.sweep_fleet]))
+            ratios = self.sim.dispatch_ratio
+            if missing := [m for m in trained if m not in ratios and "default" not in ratios]:
                 raise ValueError(f"sim.dispatch_ratio has no ratio for fleet {', '.join(map(str, missing))} "
                                  f"(PPO is trained for fleets {', '.join(map(str, trained))})")
         return self
+
+
+    @property
+    def sweep_fleet(self) -> int | str:
+        """The sweep's fleet: ``ppo.sweep.fleet``, or else the first of ``eval.fleets``."""
+        return self.eval.fleets[0] if self.ppo.sweep.fleet is None else self.ppo.sweep.fleet
 
 
 def validate(raw: object, path: Path = PARAMS_FILE) -> Params:

@@ -3,7 +3,8 @@
 Steps, in the order of the paper's funnel (each keeps the rows of the previous):
 
 ``raw``            every row of the month's file
-``window``         pickup time of day in ``clean.window`` (start inclusive, end exclusive)
+``window``         pickup time of day in the span of ``demand.bins``, from the first bin's start
+                   (inclusive) to the last bin's end (exclusive): the paper's 8-9 AM by default
 ``manhattan``      pickup and dropoff zone both in ``borough`` (by the zone lookup)
 ``clean``          all of the rules below (a null in any tested column fails its rule)
 ``before_holiday`` pickup date before ``clean.holiday_cutoff``
@@ -53,7 +54,8 @@ import config as params_mod
 from common import paths
 from common.errors import UserError, run_main
 from common.io import atomic_outputs, prepare_outputs, read_json, write_json
-from pipeline.schema import CleanParams, month_label
+from common.demand_model import DAY_S
+from pipeline.schema import CleanParams, DemandParams, clock_seconds, month_label
 from pipeline.tlc import borough_ids, manifest_months, origin_label, read_lookup, scan_trips, trips_names
 
 STEPS = ("raw", "window", "manhattan", "clean", "before_holiday", "weekdays")
@@ -124,11 +126,29 @@ def rules(p: CleanParams, year: int, month: int) -> dict[str, pl.Expr]:
     return {name: r.test.fill_null(False) for name, r in rule_specs(p, year, month).items()}
 
 
-def step_masks(p: CleanParams, zone_ids: list[int], year: int, month: int) -> dict[str, pl.Expr]:
-    """Cumulative boolean masks, one per funnel step."""
-    start, end = p.window_times
+#: The bins whose span clean keeps when no other is given: the paper's one 8-9 AM bin (the default).
+PAPER_BINS = DemandParams()
+PAPER_SPAN = tuple(PAPER_BINS.span)
+
+
+def _time_of_day(seconds: int) -> dt.time:
+    return dt.time(seconds // 3600, seconds % 3600 // 60, seconds % 60)
+
+
+def span_mask(span: tuple[str, str]) -> pl.Expr:
+    """Pickup time of day in [start, end) (``end`` may be 24:00, which no time of day reaches)."""
+    start, end = (clock_seconds(x) for x in span)
+    tod = pl.col("tpep_pickup_datetime").dt.time()
+    if end == DAY_S:
+        return (tod >= _time_of_day(start)).fill_null(False)
+    return tod.is_between(_time_of_day(start), _time_of_day(end), closed="left").fill_null(False)
+
+
+def step_masks(p: CleanParams, zone_ids: list[int], year: int, month: int,
+               span: tuple[str, str] = PAPER_SPAN) -> dict[str, pl.Expr]:
+    """Cumulative boolean masks, one per funnel step; ``span``: the pickup times of day kept."""
     pickup = pl.col("tpep_pickup_datetime")
-    window = pickup.dt.time().is_between(start, end, closed="left").fill_null(False)
+    window = span_mask(span)
     borough = (pl.col("PULocationID").is_in(zone_ids) & pl.col("DOLocationID").is_in(zone_ids)).fill_null(False)
     clean = pl.all_horizontal(list(rules(p, year, month).values()))
     cutoff = dt.date.fromisoformat(p.holiday_cutoff)
@@ -225,9 +245,9 @@ def window_rows(lf: pl.LazyFrame, window: pl.Expr, label: str) -> tuple[int, pl.
 
 
 def clean_month(p: CleanParams, zone_ids: list[int], f: MonthFile, borough: str, lookup_label: str,
-                month_param: str = "data.year/data.month") -> MonthResult:
+                month_param: str = "data.year/data.month", span: tuple[str, str] = PAPER_SPAN) -> MonthResult:
     """The funnel of one month's file: read its window rows (:func:`window_rows`), apply the steps."""
-    masks = step_masks(p, zone_ids, f.year, f.month)
+    masks = step_masks(p, zone_ids, f.year, f.month, span)
     rule_exprs = rules(p, f.year, f.month)
     entering_clean = masks["manhattan"]
     raw, window = window_rows(scan_trips(f.path, f.label), masks["window"], f.label)
@@ -260,23 +280,24 @@ def clean_month(p: CleanParams, zone_ids: list[int], f: MonthFile, borough: str,
     steps = [{"name": name, "rows": int(row[name])} for name in STEPS]
     failed = [{"name": name, "failed": int(row[f"rule:{name}"])} for name in rule_exprs]
     empty = _empty_step_reason({"steps": steps, "rules": failed}, lf, entering_clean, p, borough, lookup_label,
-                               f.year, f.month, month_param)
+                               f.year, f.month, month_param, span)
     return MonthResult(kept, steps, failed, daily, empty)
 
 
 def run(p: CleanParams, borough: str, trips_path, lookup_path, year: int, month: int,
-        trips_label: str | None = None, lookup_label: str | None = None):
+        trips_label: str | None = None, lookup_label: str | None = None, demand: DemandParams = PAPER_BINS):
     """Apply the filters to one month's file; return (modelling-set frame, funnel dict, daily counts frame).
 
-    Messages name the files by their labels (default: the paths). A step that
-    leaves no rows raises :class:`EmptyStep`, which carries the funnel.
+    ``demand`` holds the time bins, whose span is the pickup time of day kept. Messages name the
+    files by their labels (default: the paths). A step that leaves no rows raises
+    :class:`EmptyStep`, which carries the funnel.
     """
     f = MonthFile(year, month, Path(trips_path), trips_label or str(trips_path))
-    return run_months(p, borough, [f], lookup_path, lookup_label)
+    return run_months(p, borough, [f], lookup_path, lookup_label, demand=demand)
 
 
 def run_months(p: CleanParams, borough: str, files: list[MonthFile], lookup_path, lookup_label: str | None = None,
-               sink: KeptSink | None = None):
+               sink: KeptSink | None = None, demand: DemandParams = PAPER_BINS):
     """:func:`run` over several months' files, one month at a time: (modelling set, funnel, daily counts).
 
     Each month goes through :func:`clean_month` on its own, so the stage holds one month's window
@@ -286,23 +307,26 @@ def run_months(p: CleanParams, borough: str, files: list[MonthFile], lookup_path
     and are not kept (the modelling set returned is then None), so memory holds one month's
     rows, not all of them; without one they are concatenated. The funnel of one month is the
     one-month funnel of the module docstring; of several, its ``steps`` and ``rules`` are the
-    totals and ``by_month`` has each month's. A step that leaves no rows in any month raises
-    :class:`EmptyStep` naming that month's file (the first such), after every month is counted,
-    so the funnel is complete.
+    totals and ``by_month`` has each month's. The funnel's ``window`` is the span of
+    ``demand.bins``; with several bins it lists them too (``bins``), for the stages after clean
+    (one bin is the window itself, so the funnel stays as it was). A step that leaves no rows in
+    any month raises :class:`EmptyStep` naming that month's file (the first such), after every
+    month is counted, so the funnel is complete.
     """
     lookup_label = lookup_label or str(lookup_path)
     lookup = read_lookup(lookup_path, lookup_label)
     zone_ids = borough_ids(lookup, borough, lookup_label)
     month_param = "data.year/data.month" if len(files) == 1 else "data.months"
+    span, bins = tuple(demand.span), demand.bins
     results = []
     for f in files:
-        r = clean_month(p, zone_ids, f, borough, lookup_label, month_param)
+        r = clean_month(p, zone_ids, f, borough, lookup_label, month_param, span)
         if sink is not None:
             sink(r.kept)
             r.kept = None
         results.append(r)
-    meta = {"borough": borough, "window": list(p.window), "weekdays": list(p.weekdays),
-            "holiday_cutoff": p.holiday_cutoff}
+    meta = {"borough": borough, "window": list(span), **({"bins": bins} if len(bins) > 1 else {}),
+            "weekdays": list(p.weekdays), "holiday_cutoff": p.holiday_cutoff}
     if len(files) == 1:
         (r,) = results
         funnel = {"steps": r.steps, "rules": r.rules, "month": files[0].name, **meta}
@@ -336,7 +360,7 @@ def _total(parts) -> list[dict]:
 
 def _empty_step_reason(funnel: dict, window: pl.LazyFrame, entering_clean: pl.Expr, p: CleanParams,
                        borough: str, lookup_label: str, year: int, month: int,
-                       month_param: str = "data.year/data.month") -> str | None:
+                       month_param: str = "data.year/data.month", span: tuple[str, str] = PAPER_SPAN) -> str | None:
     """Why the first step that left no rows did, naming its parameter; None if every step kept some."""
     steps = funnel["steps"]
     if steps[0]["rows"] == 0:
@@ -348,7 +372,8 @@ def _empty_step_reason(funnel: dict, window: pl.LazyFrame, entering_clean: pl.Ex
     if step["name"] == "clean":
         return f"{head}: {_clean_reason(funnel, window, entering_clean, p, year, month, month_param)}"
     why = {
-        "window": f"no pickup time of day in clean.window {list(p.window)} (start inclusive, end exclusive)",
+        "window": f"no pickup time of day in the span {list(span)} of demand.bins (start inclusive, "
+                  "end exclusive)",
         "manhattan": f"no trip with pickup and dropoff both in borough '{borough}' (param borough; zones of "
                      f"{lookup_label})",
         "before_holiday": f"no pickup before clean.holiday_cutoff {p.holiday_cutoff}",
@@ -426,6 +451,7 @@ def main(argv: list[str] | None = None) -> None:
                 _, funnel, daily = run_months(
                     params.clean, params.borough, month_files(manifest), paths.RAW_LOOKUP,
                     lookup_label=origin_label(paths.RAW_LOOKUP, manifest), sink=sink,
+                    demand=params.demand,
                 )
             write_json(t_funnel, funnel)
             daily.write_csv(t_daily)

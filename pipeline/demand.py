@@ -7,6 +7,11 @@ order of ascending LocationID (the order of the paper's distance table):
 ``arrival_rate_per_s.csv``   lambda_ij, passengers per second from i to j:
                              N_ij / (D * W), the Poisson MLE from N_ij weekday
                              window trips over D weekdays of W seconds each
+``arrival_rate_per_s_bin<kk>.csv``  with several time bins (``demand.bins``, which fit
+                             passes on in ``selected_zones.json``): lambda_ij(b) =
+                             N_ij(b) / (D * W_b) from the trips with pickup in bin b of
+                             W_b seconds; ``arrival_rate_per_s.csv`` is then their mean
+                             weighted by the bins' lengths (the contract's ``mean_rate``)
 ``mean_interarrival_s.csv``  1 / lambda_ij, the paper's first matrix (``inf`` where
                              no trip was observed)
 ``mean_trip_time_s.csv``     mean observed trip time i -> j, the paper's second
@@ -25,8 +30,10 @@ order of ascending LocationID (the order of the paper's distance table):
 and ``data/model_alt/``, the same demand on the other distance reading
 (``haversine`` when ``model.distance`` is ``paper``, and the other way round),
 so that the evaluation can show what the paper's swapped distances change.
-``model.json``               provenance: source, month, window, days, units, counts,
-                             the handling of empty pairs and input checksums
+``model.json``               provenance: source, month, window (the bins' span), days, units,
+                             counts, the handling of empty pairs and input checksums; the
+                             bins (the contract's ``bins``) and, with several, each bin's
+                             trips and expected arrivals
 ``recorded_trips.parquet``   the trips themselves, for replaying recorded days
                              (``eval.arrivals: replay``, :mod:`sim.replay`): every clean
                              weekday window trip between two different selected zones, its
@@ -61,7 +68,7 @@ from common.io import read_json, sha256_file
 from pipeline.fit import window_times
 from pipeline.geo import distance_matrix_miles, paper_distance_miles
 from pipeline.holdout import split_days
-from pipeline.schema import ModelParams
+from pipeline.schema import ModelParams, clock_seconds
 
 EPISODE_S = 36_000  # the paper's 10-hour test episode (Section 5.2), for the expected-arrivals figure
 
@@ -127,6 +134,47 @@ DISTANCE_NOTES = {
 }
 
 
+def selection_bins(selection: dict) -> tuple[tuple[int, int], ...]:
+    """The time bins of fit's selection (``bins`` with several, else its one ``window``), in seconds."""
+    bins = selection.get("bins") or [selection["window"]]
+    return tuple((clock_seconds(a), clock_seconds(b)) for a, b in bins)
+
+
+def bin_of(trips: pl.DataFrame, bins: tuple[tuple[int, int], ...]) -> np.ndarray:
+    """Each trip's bin (index into ``bins``) by its pickup time of day; a trip outside every bin is an error."""
+    p = pl.col("pickup")
+    tod = p.dt.hour().cast(pl.Int32) * 3600 + p.dt.minute().cast(pl.Int32) * 60 + p.dt.second().cast(pl.Int32)
+    t = trips.select(tod.alias("t"))["t"].to_numpy()
+    k = np.searchsorted(np.array([a for a, _ in bins]), t, side="right") - 1
+    outside = (k < 0) | (t >= bins[-1][1])
+    if outside.any():
+        span = f"{demand_model.clock(bins[0][0])}-{demand_model.clock(bins[-1][1])}"
+        raise UserError(f"{paths.CLEAN_TRIPS}: {int(outside.sum())} trips outside the bins' span {span} "
+                        "(rerun clean and fit)")
+    return k
+
+
+def bin_counts(trips: pl.DataFrame, ids: list[int], bins: tuple[tuple[int, int], ...]) -> np.ndarray:
+    """(B, n, n) N_ij(b): the trips between two different zones of ``ids`` with pickup in bin b."""
+    k = bin_of(trips, bins)
+    out = np.zeros((len(bins), len(ids), len(ids)))
+    for b in range(len(bins)):
+        out[b], _ = od_matrices(trips.filter(pl.Series(k == b)), ids)
+        np.fill_diagonal(out[b], 0)
+    return out
+
+
+def bins_info(counts: np.ndarray, rates: np.ndarray, bins: tuple[tuple[int, int], ...]) -> dict:
+    """model.json's figures per bin (several bins only): trips between zones and expected arrivals."""
+    widths = np.array([b - a for a, b in bins], dtype=np.float64)
+    arrivals = rates.sum(axis=(1, 2)) * widths
+    return {
+        "trips_per_bin": [int(x) for x in counts.sum(axis=(1, 2))],
+        "expected_arrivals_per_bin": [round(float(x), 1) for x in arrivals],
+        "expected_arrivals_per_span": round(float(arrivals.sum()), 1),
+    }
+
+
 def build(trips: pl.DataFrame, zones: pl.DataFrame, selection: dict, p: ModelParams) -> DemandModel:
     ids = sorted(selection["zones"])
     table = zones.filter(pl.col("LocationID").is_in(ids)).sort("LocationID")
@@ -136,10 +184,17 @@ def build(trips: pl.DataFrame, zones: pl.DataFrame, selection: dict, p: ModelPar
     days = selection["days"]
     window_s = selection["window_s"]
     exposure_s = len(days) * window_s
+    bins = selection_bins(selection)
     counts, mean_trip = od_matrices(trips, ids)
     intrazonal = int(np.trace(counts))
     np.fill_diagonal(counts, 0)
-    rate = counts / exposure_s
+    if len(bins) == 1:  # N_ij / (D W), as the paper (and, to the byte, as before there were bins)
+        bin_of(trips, bins)  # every trip in the window
+        by_bin, per_bin, rate = None, None, counts / exposure_s
+    else:  # N_ij(b) / (D W_b); the one matrix is the contract's length-weighted mean of the bins'
+        by_bin = bin_counts(trips, ids, bins)
+        per_bin = by_bin / (len(days) * np.array([b - a for a, b in bins], dtype=np.float64))[:, None, None]
+        rate = demand_model.mean_rate(bins, per_bin)
     lat, lon = table["lat"].to_numpy(), table["lon"].to_numpy()
     d = distances(lat, lon, p.distance)
     np.fill_diagonal(d, 0.0)
@@ -158,6 +213,7 @@ def build(trips: pl.DataFrame, zones: pl.DataFrame, selection: dict, p: ModelPar
         "od_pairs_without_trips": int((counts[off] == 0).sum()),
         "empty_pairs": "lambda_ij = 0, mean interarrival inf, mean trip time empty",
         "expected_arrivals_per_10h": round(float(rate.sum() * EPISODE_S), 1),
+        **(bins_info(by_bin, per_bin, bins) if per_bin is not None else {}),
         "speed_mph": p.speed_mph,
         "distance": p.distance,
         "distance_note": DISTANCE_NOTES[p.distance],
@@ -172,7 +228,7 @@ def build(trips: pl.DataFrame, zones: pl.DataFrame, selection: dict, p: ModelPar
     return DemandModel(
         zone_ids=tuple(ids), names=tuple(table["zone"].to_list()), lat=lat, lon=lon,
         pickups=np.array([pickups[z] for z in ids], dtype=np.int64), rate=rate, distance=d, travel_time=t,
-        speed_mph=p.speed_mph, mean_trip_time=mean_trip, info=info,
+        speed_mph=p.speed_mph, mean_trip_time=mean_trip, info=info, bins=bins, bin_rates=per_bin,
     )
 
 
@@ -217,13 +273,20 @@ def main() -> None:
     model = dataclasses.replace(model, info={**provenance, **model.info}, recorded=recorded)
     # Both readings of the network as one unit: never a new model beside a stale other reading.
     demand_model.write_all([(model, paths.MODEL_DIR), (other_network(model, params.model), paths.MODEL_ALT_DIR)])
+    print(summary(model, recorded), file=sys.stderr)
+
+
+def summary(model: DemandModel, recorded: RecordedTrips) -> str:
+    """What the stage prints: trips, expected arrivals (per bin when several), the held-out trips."""
     info = model.info
-    print(
-        f"{model.n} zones, {info['trips_between_zones']:,} trips over {len(info['days'])} days: "
-        f"{info['expected_arrivals_per_10h']:,} expected arrivals per 10 h; recorded: "
-        f"{int(recorded.held_out.sum()):,} trips on {len(recorded.held_out_days)} held-out days",
-        file=sys.stderr,
-    )
+    arrivals = f"{info['expected_arrivals_per_10h']:,} expected arrivals per 10 h"
+    if model.n_bins > 1:
+        per_bin = ", ".join(f"{demand_model.clock(a)[:5]} {x:,}" for (a, _), x in
+                            zip(model.bins, info["expected_arrivals_per_bin"]))
+        arrivals = (f"{info['expected_arrivals_per_span']:,} expected arrivals over the {model.n_bins} bins "
+                    f"({per_bin})")
+    return (f"{model.n} zones, {info['trips_between_zones']:,} trips over {len(info['days'])} days: {arrivals}; "
+            f"recorded: {int(recorded.held_out.sum()):,} trips on {len(recorded.held_out_days)} held-out days")
 
 
 if __name__ == "__main__":

@@ -2,8 +2,9 @@
 
 Part of stage ``fit`` (``results/fit/holdout.json``). The selected weekdays (``fit``'s ``days``)
 are split by date: the first ``fit.holdout_fit_days`` (10, the first two weeks of the default
-month) are the *fit days*, the rest are *held out*. For each network zone and time bin (today one
-bin, ``clean.window``) the daily pickup count N of the bin is
+month) are the *fit days*, the rest are *held out*. For each network zone and time bin (one bin:
+the span of ``demand.bins``, the paper's 8-9 AM by default, whatever the bins within it) the daily
+pickup count N of the bin is
 
 * predicted as Poisson with the mean of the fit days' counts (the count-based rate the demand
   model uses, restricted to the fit days), with the central 90% prediction interval

@@ -1,4 +1,4 @@
-"""Schemas of the params sections the data stages own: data, clean, zones, fit, model.
+"""Schemas of the params sections the data stages own: data, clean, demand, zones, fit, model.
 
 :mod:`config` composes them with the other packages' sections into the schema of
 the whole ``params.yaml``.
@@ -12,6 +12,8 @@ from typing import Annotated, Literal
 
 from pydantic import Field, field_validator, model_validator
 
+from common.demand_model import clock, parse_clock
+from common.errors import UserError
 from common.params import NonNegFloat, PosFloat, Section, ordered_pair
 
 
@@ -148,7 +150,6 @@ class DataParams(Section):
 
 # -------------------------------------------------------------------------- clean
 class CleanParams(Section):
-    window: list[str] = ["08:00", "09:00"]
     trip_time_s: list[Annotated[int, Field(ge=0)]] = [60, 7200]
     distance_mi: list[NonNegFloat] = [0.1, 20.0]
     ratecodes: list[Annotated[int, Field(ge=1, le=99)]] = [1]
@@ -171,22 +172,6 @@ class CleanParams(Section):
             raise ValueError("expected a non-empty list")
         return v
 
-    @field_validator("window")
-    @classmethod
-    def _window(cls, v: list[str]) -> list[str]:
-        if len(v) != 2:
-            raise ValueError(f"expected [start, end] as HH:MM, got {v}")
-        try:
-            t = [dt.time.fromisoformat(x) for x in v]
-        except ValueError:
-            raise ValueError(f"expected [start, end] as HH:MM, got {v}") from None
-        if not t[0] < t[1]:
-            raise ValueError(f"window start {v[0]} must be before its end {v[1]}")
-        span = (t[1].hour - t[0].hour) * 3600 + (t[1].minute - t[0].minute) * 60 + t[1].second - t[0].second
-        if span < 60:  # fit counts pickups per minute of the window (the dispersion test)
-            raise ValueError(f"window {v[0]}-{v[1]} is {span} s long; it must be at least one minute")
-        return v
-
     @field_validator("holiday_cutoff")
     @classmethod
     def _date(cls, v: str) -> str:
@@ -196,14 +181,90 @@ class CleanParams(Section):
             raise ValueError(f"expected a date YYYY-MM-DD, got {v!r}") from None
         return v
 
-    @property
-    def window_times(self) -> tuple[dt.time, dt.time]:
-        return dt.time.fromisoformat(self.window[0]), dt.time.fromisoformat(self.window[1])
+
+# ------------------------------------------------------------------------- demand
+# "06:00..22:00/60m": bins of 60 minutes from 06:00 to 22:00 (as data.months' "2019-10..2019-12")
+BINS_RE = re.compile(r"^\s*([0-9:]+)\s*\.\.\s*([0-9:]+)\s*/\s*(\d+)\s*m\s*$")
+MIN_BIN_S = 60  # fit counts each bin's pickups per minute (the dispersion and trend tests)
+#: The paper's one bin: weekday pickups 8-9 AM (Section 5.1).
+PAPER_BINS = [["08:00", "09:00"]]
+
+
+def clock_seconds(text: object) -> int:
+    """HH:MM or HH:MM:SS (00:00 to 24:00) as seconds after midnight; ValueError naming the value."""
+    if isinstance(text, int) and not isinstance(text, bool):
+        # YAML 1.1 reads an unquoted 22:00 as the base-60 number 1320
+        raise ValueError(f"expected a time of day \"HH:MM\", got the number {text} (quote times in YAML)")
+    try:
+        return parse_clock(text, "time of day")
+    except UserError as exc:
+        raise ValueError(str(exc).removeprefix("time of day: ")) from None
+
+
+def clock_text(seconds: int) -> str:
+    """Seconds after midnight as HH:MM, or HH:MM:SS when they are not whole minutes."""
+    return clock(seconds) if seconds % 60 else clock(seconds)[:5]
+
+
+def _bins_range(text: str) -> list[list[str]]:
+    """``"HH:MM..HH:MM/<N>m"``: contiguous bins of N minutes over the span (N must divide it)."""
+    m = BINS_RE.match(text)
+    if m is None:
+        raise ValueError(f"expected a list of [start, end] times or \"HH:MM..HH:MM/<minutes>m\", got {text!r}")
+    start, end, step = clock_seconds(m[1]), clock_seconds(m[2]), int(m[3]) * 60
+    if not start < end:
+        raise ValueError(f"the range {m[1]}..{m[2]} ends before it starts")
+    if step < MIN_BIN_S or (end - start) % step:
+        raise ValueError(f"the step of {int(m[3])} minutes must be at least 1 and divide the "
+                         f"{(end - start) // 60} minutes from {m[1]} to {m[2]}")
+    return [[clock_text(a), clock_text(a + step)] for a in range(start, end, step)]
+
+
+def parse_bins(value: object) -> list[list[str]]:
+    """``demand.bins`` as a list of [start, end] strings; ValueError for anything that is not
+    contiguous [start, end) windows of at least a minute within one day, in time order."""
+    if isinstance(value, str):
+        return _bins_range(value)
+    if not isinstance(value, list) or not value:
+        raise ValueError(f"expected a non-empty list of [start, end] times or \"HH:MM..HH:MM/<minutes>m\", "
+                         f"got {value!r}")
+    out, prev_end = [], None
+    for k, pair in enumerate(value):
+        if not isinstance(pair, list) or len(pair) != 2:
+            raise ValueError(f"bin {k}: expected [start, end] as \"HH:MM\" strings, got {pair!r}")
+        a, b = (clock_seconds(x) for x in pair)
+        if b <= a:
+            raise ValueError(f"bin {k} {pair[0]}-{pair[1]} ends before it starts (start inclusive, end exclusive)")
+        if b - a < MIN_BIN_S:
+            raise ValueError(f"bin {k} {pair[0]}-{pair[1]} is {b - a} s long; each bin must end at least one "
+                             "minute after it starts")
+        if prev_end is not None and a != prev_end:
+            raise ValueError(f"bin {k} starts at {pair[0]}, not where bin {k - 1} ends ({value[k - 1][1]}); "
+                             "bins must be contiguous and in time order")
+        out.append([pair[0], pair[1]])
+        prev_end = b
+    return out
+
+
+class DemandParams(Section):
+    # Contiguous [start, end) time-of-day bins; the rate of each OD pair is constant within a bin.
+    # clean keeps the pickups of their span, fit tests each bin, demand writes a rate matrix per bin.
+    bins: list[list[str]] = PAPER_BINS
+
+    @field_validator("bins", mode="before")
+    @classmethod
+    def _bins(cls, v: object) -> list[list[str]]:
+        return parse_bins(v)
 
     @property
-    def window_seconds(self) -> int:
-        a, b = self.window_times
-        return (b.hour * 3600 + b.minute * 60 + b.second) - (a.hour * 3600 + a.minute * 60 + a.second)
+    def bin_seconds(self) -> tuple[tuple[int, int], ...]:
+        """Each bin as (start, end) seconds after midnight (the demand-model contract's ``bins``)."""
+        return tuple((clock_seconds(a), clock_seconds(b)) for a, b in self.bins)
+
+    @property
+    def span(self) -> list[str]:
+        """[first start, last end] as written: the window clean keeps."""
+        return [self.bins[0][0], self.bins[-1][1]]
 
 
 # -------------------------------------------------------------------------- zones

@@ -3,8 +3,10 @@
 One self-contained HTML file (inline SVG and base64 PNG, no network): the cleaning
 funnel beside the paper's counts, the histogram of trip dates, the zone map, the
 demand table beside the paper's, QQ plots for the paper's example zones and for
-every selected zone, the goodness-of-fit table, per-day means, and heatmaps of
-the demand model's matrices with our distances against the paper's table.
+every selected zone, the goodness-of-fit table, the time bins (with several, the day's demand
+profile and the per-bin fits as a heat map of zone x bin; with one, its constant-rate tests),
+per-day means, and heatmaps of the demand model's matrices with our distances against the
+paper's table.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import config as params_mod
 from common import demand_model, paths
 from common.errors import run_main
 from common.io import atomic_outputs, read_json
+from pipeline.fit import BIN_COLUMNS, CONSTANCY_FWER
 from pipeline.geo import distance_matrix_miles, paper_distance_miles
 from pipeline.holdout import (
     HOLDOUT, NB_BETTER, NB_NO_BETTER, POISSON_HOLDS, POISSON_MISSES, TOO_FEW, TOO_FEW_DAYS, VERDICTS,
@@ -34,6 +37,12 @@ TEST_DTYPES = dict.fromkeys(("ks_stat", "ks_pvalue", "ad_stat", "ad_crit_5pct", 
 # fit's QQ table; explicit, so that a header-only table (a month too small for QQ plots) reads the same.
 QQ_DTYPES = {"LocationID": pl.Int64, "date": pl.String, "p": pl.Float64, "exponential_s": pl.Float64,
              "empirical_s": pl.Float64}
+# bins.csv's numbers, read as numbers also where a small month leaves a column empty
+BIN_DTYPES = {c: pl.Float64 for c in BIN_COLUMNS[BIN_COLUMNS.index("rate_per_hour"):-1]}
+FLAG_COLORS = {"ok": "#3a9a5b", "overdispersed": "#e0a030", "trend": "#c8453a", "overdispersed+trend": "#8e5ea2",
+               "too_few_arrivals": "#d9d9d9"}
+PROFILE_ZONES = 5  # the busiest selected zones the day's profile draws one by one
+PAPER_HOUR = (8.0, 9.0)  # the paper's one calibrated hour (Section 5.1), shaded in the profile
 VERDICT_COLORS = {
     POISSON_HOLDS: "#3a9a5b", POISSON_MISSES: "#c8453a", NB_BETTER: "#e0a030", NB_NO_BETTER: "#8e5ea2",
     TOO_FEW: "#c9c9c9", TOO_FEW_DAYS: "#e4e4e4",
@@ -258,6 +267,58 @@ def holdout_figure(doc: dict, ranked: list[int]) -> str:
     return svg_text(fig)
 
 
+def _hours(clock_text: str) -> float:
+    h, m, *sec = (int(x) for x in clock_text.split(":"))
+    return h + m / 60 + (sec[0] if sec else 0) / 3600
+
+
+def profile_figure(bins: pl.DataFrame, zones: list[int]) -> str:
+    """The day's demand: pickups per hour of a weekday in each bin, all network zones (top) and the busiest."""
+    per_bin = bins.group_by("bin", "start", "end", maintain_order=True).agg(pl.col("rate_per_hour").sum())
+    edges = [_hours(x) for x in per_bin["start"].to_list()] + [_hours(per_bin["end"][-1])]
+    fig, (top, bottom) = new_figure(figsize=(9, 4.6), nrows=2, sharex=True)
+    top.stairs(per_bin["rate_per_hour"].to_numpy(), edges, fill=True, color=OURS_COLOR, alpha=0.85)
+    top.set_ylabel("pickups per hour,\nall network zones")
+    cmap = __import__("matplotlib").colormaps["tab10"]
+    for k, zone in enumerate(zones):
+        g = bins.filter(pl.col("LocationID") == zone).sort("bin")
+        bottom.stairs(g["rate_per_hour"].to_numpy(), edges, color=cmap(k), lw=1.3, label=f"zone {zone}")
+    bottom.set_ylabel("pickups per hour")
+    bottom.set_xlabel("time of day (h)")
+    bottom.legend(frameon=False, fontsize=6.5, ncols=len(zones))
+    for ax in (top, bottom):
+        if edges[0] < PAPER_HOUR[1] and PAPER_HOUR[0] < edges[-1]:
+            ax.axvspan(*PAPER_HOUR, color=PAPER_COLOR, alpha=0.18, lw=0)
+        ax.set_xlim(edges[0], edges[-1])
+    top.set_title("weekday mean per bin; grey: the paper's 8-9 AM", fontsize=8)
+    return svg_text(fig)
+
+
+def flag_heatmap(bins: pl.DataFrame, zones: list[int]) -> str:
+    """Zone (rows, by demand) x bin (columns), coloured by the bin's flag."""
+    order = list(FLAG_COLORS)
+    from matplotlib.colors import ListedColormap
+
+    starts = bins.filter(pl.col("LocationID") == zones[0]).sort("bin")["start"].to_list()
+    grid = np.array([[order.index(f) for f in bins.filter(pl.col("LocationID") == z).sort("bin")["flag"]]
+                     for z in zones])
+    fig, ax = new_figure(figsize=(min(10, 2.5 + 0.42 * len(starts)), 1.2 + 0.2 * len(zones)))
+    ax.imshow(grid, cmap=ListedColormap([FLAG_COLORS[f] for f in order]), vmin=-0.5, vmax=len(order) - 0.5,
+              aspect="auto", interpolation="nearest")
+    ax.set_xticks(range(len(starts)), [s[:5] for s in starts], rotation=90, fontsize=6)
+    ax.set_yticks(range(len(zones)), [str(z) for z in zones], fontsize=6)
+    ax.set_xticks(np.arange(len(starts) + 1) - 0.5, minor=True)
+    ax.set_yticks(np.arange(len(zones) + 1) - 0.5, minor=True)
+    ax.grid(which="minor", color="white", lw=0.8)
+    ax.tick_params(which="minor", length=0)
+    ax.set_xlabel("bin (start)")
+    ax.set_ylabel("zone, by demand")
+    counts = {f: int((grid == k).sum()) for k, f in enumerate(order)}
+    ax.legend(handles=[Patch(color=FLAG_COLORS[f], label=f"{f} ({counts[f]})") for f in order if counts[f]],
+              frameon=False, fontsize=6.5, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    return svg_text(fig)
+
+
 def heatmap(matrix: np.ndarray, ids: list[int], title: str, unit: str, cmap: str = "viridis") -> str:
     fig, ax = new_figure(figsize=(4.6, 4))
     m = np.where(np.isfinite(matrix), matrix, np.nan)
@@ -372,6 +433,43 @@ def holdout_context(fit_zones: pl.DataFrame) -> dict:
     }
 
 
+def bin_rows(bins: pl.DataFrame, model: dict, n_days: int) -> list[dict]:
+    """One row per bin: its pickups, the model's expected arrivals, the tests' rejections and the flags."""
+    arrivals = model.get("expected_arrivals_per_bin")
+    rows = []
+    for k, g in bins.group_by("bin", maintain_order=True):
+        tested = g.filter(pl.col("flag") != "too_few_arrivals")
+        flags = dict(tested["flag"].value_counts().iter_rows())
+        rows.append({
+            "start": g["start"][0], "end": g["end"][0], "per_day": g["pickups"].sum() / max(n_days, 1),
+            "expected": arrivals[k[0]] if arrivals else model.get("expected_arrivals_per_10h"),
+            "tested": tested.height, "ks": tested.filter(pl.col("ks_pvalue") < 0.05).height,
+            "ad": tested.filter(pl.col("ad_stat") > pl.col("ad_crit_5pct")).height,
+            "overdispersed": flags.get("overdispersed", 0) + flags.get("overdispersed+trend", 0),
+            "trend": flags.get("trend", 0) + flags.get("overdispersed+trend", 0),
+            "flagged": tested.height - flags.get("ok", 0),
+        })
+    return rows
+
+
+def bins_context(model: dict, selected: list[int]) -> dict:
+    """The time bins (results/fit/bins.csv): the day's profile and the heat map with several, the tests' table."""
+    bins = pl.read_csv(paths.FIT_BINS, schema_overrides=BIN_DTYPES)
+    n_bins = bins["bin"].n_unique()
+    tested = bins.filter(pl.col("flag") != "too_few_arrivals")
+    ctx = {
+        "n": n_bins, "fwer": CONSTANCY_FWER, "family": 2 * tested.height, "tested": tested.height,
+        "flagged": tested.filter(pl.col("flag") != "ok").height,
+        "rows": bin_rows(bins, model, len(model["days"])), "flag_colors": FLAG_COLORS,
+        "selected": bins.filter(pl.col("selected")).sort("rank", "bin").to_dicts(),
+    }
+    if n_bins > 1:
+        ctx["profile"] = inline_svg(profile_figure(bins, selected[:PROFILE_ZONES]))
+        ctx["profile_zones"] = len(selected[:PROFILE_ZONES])
+        ctx["heatmap"] = inline_svg(flag_heatmap(bins, selected))
+    return ctx
+
+
 def build_context(p) -> dict:
     funnel = read_json(paths.FUNNEL)
     daily = pl.read_csv(paths.DAILY_COUNTS, try_parse_dates=True)
@@ -428,7 +526,8 @@ def build_context(p) -> dict:
             heatmap(dm.travel_time / 60, ids, f"travel time t_ij ({model['travel_time']})", "minutes", "cividis"),
         ],
         "dist_cmp": dist_cmp,
-        "holdout": holdout_context(fit_zones),  # last: a new figure, after every figure made before it
+        "holdout": holdout_context(fit_zones),  # a new figure, after every figure made before it
+        "bins": bins_context(model, sel["LocationID"].to_list()),  # and these after it
         "footer": f"Generated by reports.report_fits from {model.get('source')} data, {months_text(funnel, model)}.",
     }
 

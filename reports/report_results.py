@@ -5,7 +5,9 @@ fleet the paper's Tables 1 and 2 beside our evaluation (95% intervals across tes
 episodes), the alpha trade-off, training curves (the paper's loss and reward
 figure), the sample path of the imbalance p_i - v_i under PPO (the paper's
 sample-path figure), a wait-versus-EVMT scatter of every policy, and the fluid
-bound on the fleet the demand needs.
+bound on the fleet the demand needs. With a demand model of several time bins it
+also says the episode's horizon and the bins, and gives each bin's fluid bound
+(the peak bin's is the one a fleet must cover, :mod:`sim.fluid`).
 """
 
 from __future__ import annotations
@@ -118,18 +120,20 @@ def validation_figure(runs: dict[int, dict], baseline: dict | None, fleet: int) 
     return svg_text(fig)
 
 
-def sample_path_figure(paths: dict, fleet: int, policy: str) -> str | None:
+def sample_path_figure(paths: dict, fleet: int, policy: str, day_start_s: int | None = None) -> str | None:
+    """p_i - v_i at every decision of test episode 0; against the time of day when the model has time
+    bins (``day_start_s``: episode step 0 in seconds after midnight)."""
     key_p, key_v = f"p/{fleet}/{policy}", f"v/{fleet}/{policy}"
     if key_p not in paths:
         return None
     imbalance = paths[key_p].astype(float) - paths[key_v].astype(float)
-    t_h = paths["decision_t"][: imbalance.shape[0]] / 3600
+    t_h = (paths["decision_t"][: imbalance.shape[0]] + (day_start_s or 0)) / 3600
     fig, ax = new_figure(figsize=(10, 3.2))
     cmap = __import__("matplotlib").colormaps["tab20"]
     for i, zone in enumerate(paths["zone_ids"]):
         ax.plot(t_h, imbalance[:, i], lw=0.7, color=cmap(i % 20), label=str(zone))
     ax.axhline(0, color="black", lw=0.5)
-    ax.set_xlabel("time (hours)")
+    ax.set_xlabel("time (hours)" if day_start_s is None else "time of day (hours)")
     ax.set_ylabel("p_i − v_i at decisions")
     ax.set_title(f"{policy}, fleet {fleet}, test episode 0", fontsize=8)
     ax.legend(ncol=10, fontsize=5.5, frameon=False, loc="upper center", bbox_to_anchor=(0.5, -0.22))
@@ -168,7 +172,7 @@ def tradeoff_figure(sweep: dict | None, paper: list[dict]) -> str | None:
     return svg_text(fig)
 
 
-def scatter_figure(fleet_metrics: dict, fleet: int, extra: dict | None = None) -> str:
+def scatter_figure(fleet_metrics: dict, fleet: int, extra: dict | None = None, episode_h: float = 10) -> str:
     fig, ax = new_figure(figsize=(5.5, 4))
     points = dict(fleet_metrics)
     for name, m in (extra or {}).items():
@@ -185,7 +189,7 @@ def scatter_figure(fleet_metrics: dict, fleet: int, extra: dict | None = None) -
                     alpha=1.0 if "(" not in name else 0.55)
         ax.annotate(name, (e, max(w, 1e-3)), textcoords="offset points", xytext=(4, 3), fontsize=6)
     ax.set_yscale("log")
-    ax.set_xlabel("EVMT per 10-hour episode (miles)")
+    ax.set_xlabel(f"EVMT per {episode_h:g}-hour episode (miles)")
     ax.set_ylabel("average wait (minutes, log scale)")
     ax.set_title(f"fleet {fleet}: lower left is better (bars: 95% CI across test episodes)", fontsize=7)
     return svg_text(fig)
@@ -331,6 +335,47 @@ def other_network(met: dict, fluid_bounds) -> dict | None:
     return {"distance": other["distance"], "bounds": fluid_bounds(sc.lam, sc.tt, sc.dist).as_dict(), "rows": rows}
 
 
+# ------------------------------------------------------------------- time bins
+def bins_section(settings: dict) -> dict | None:
+    """The bins, the horizon and the fluid bound of each bin, from ``metrics.json``'s settings (None with one bin).
+
+    The bound a fleet must cover is the peak bin's (:mod:`sim.fluid`); the mean rate's is shown beside it.
+    """
+    bound = settings.get("fluid_bound")
+    if not settings.get("bins") or not bound:
+        return None
+    bins = settings["bins"]
+    horizon = settings["horizon_s"]
+    return {"bins": bins, "first": bins[0]["start"], "last": bins[-1]["end"], "horizon_s": horizon,
+            "horizon_h": horizon / 3600, "decisions": horizon // settings["rebalance_interval"],
+            "peak": bound["bins"][bound["peak_bin"]], "min_fleet": bound["min_fleet"], "mean": bound["mean_rate"],
+            "rows": bound["bins"], "peak_index": bound["peak_bin"]}
+
+
+def bin_wait_figure(fleet_metrics: dict, binned: dict, fleet: int) -> str | None:
+    """Each policy's average wait per bin of arrival (``by_bin`` of metrics.json), against the time of day."""
+    lines = {name: m["by_bin"]["avg_wait_min"] for name, m in fleet_metrics.items() if m.get("by_bin")}
+    if not lines:
+        return None
+    edges = [_seconds(b["start"]) / 3600 for b in binned["rows"]] + [_seconds(binned["rows"][-1]["end"]) / 3600]
+    fig, ax = new_figure(figsize=(8, 3.0))
+    for name, wait in lines.items():  # a step per bin, drawn to the bin's end
+        y = np.maximum(list(wait) + [wait[-1]], 1e-3)  # log scale: waits span minutes to hours
+        ax.step(edges, y, where="post", lw=1.2, color=COLORS.get(name.split("(")[0], OURS_COLOR), label=name)
+    ax.set_yscale("log")
+    ax.set_xlabel("time of day of arrival (hours)")
+    ax.set_ylabel("average wait (minutes, log scale)")
+    ax.set_title(f"fleet {fleet}: average wait per time bin of arrival (mean over test episodes)", fontsize=8)
+    ax.legend(frameon=False, fontsize=7)
+    fig.tight_layout()
+    return svg_text(fig)
+
+
+def _seconds(clock_text: str) -> int:
+    h, m, s = (int(x) for x in clock_text.split(":"))
+    return 3600 * h + 60 * m + s
+
+
 # ------------------------------------------------------------ impatient passengers
 def replay_section(met: dict) -> dict | None:
     """Every policy on the recorded trips beside the Poisson test episodes, and the two rankings."""
@@ -414,6 +459,11 @@ def build_context(params) -> dict:
     sc = load_model_dir(MODEL_DIR)
     bounds = fluid_bounds(sc.lam, sc.tt, sc.dist).as_dict()
     other = other_network(met, fluid_bounds)
+    binned = bins_section(met.get("settings", {}))
+    # The fleet a demand needs: the one bound, or with time bins the peak bin's (sim/fluid.py).
+    fleet_bound = binned["min_fleet"] if binned else bounds["min_fleet"]
+    day_start = _seconds(binned["first"]) if binned else None
+    episode_h = met.get("settings", {}).get("horizon_s", 36_000) / 3600
     sweep_fleet = None
     sweep_for_fleet: dict = {}
     if sweep:
@@ -435,16 +485,18 @@ def build_context(params) -> dict:
             "verdict": verdict(fm, episodes, fleet),
             "ppo": fm.get("PPO"), "mw": fm.get("MaxWeight"),
             "paper_mw": PAPER_MW.get(fleet),
-            "scatter": inline_svg(scatter_figure(fm, fleet, sweep_for_fleet if sweep_fleet == fleet else None)),
+            "scatter": inline_svg(scatter_figure(fm, fleet, sweep_for_fleet if sweep_fleet == fleet else None,
+                                                 episode_h)),
             "training": inline_svg(training_figure(runs, fleet)) if runs else None,
             "validation": (inline_svg(v) if (v := validation_figure(runs, training and training.get("baseline"), fleet))
                            else None),
             "summary": training,
             "seed_rows": seed_rows(fm.get("PPO"), trainings),
             "across": (fm.get("PPO") or {}).get("across_seeds"),
-            "path_ppo": sample_path_figure(paths, fleet, "PPO"),
-            "path_mw": sample_path_figure(paths, fleet, "MaxWeight"),
-            "saturated": fleet < bounds["min_fleet"],
+            "bin_waits": (inline_svg(fig) if binned and (fig := bin_wait_figure(fm, binned, fleet)) else None),
+            "path_ppo": sample_path_figure(paths, fleet, "PPO", day_start),
+            "path_mw": sample_path_figure(paths, fleet, "MaxWeight", day_start),
+            "saturated": fleet < fleet_bound,
             "paper_arrivals": next((m["paper_episode"]["arrivals"] for m in fm.values() if m.get("paper_episode")),
                                    None),
         })
@@ -468,6 +520,8 @@ def build_context(params) -> dict:
         "sweep_train_s": sweep_train_s,
         "workers": params.ray.workers,
         "bounds": bounds,
+        "fleet_bound": fleet_bound,
+        "binned": binned,
         "other": other,
         "backpressure": backpressure_table(met, params.sim),
         "replay": replay_section(met),

@@ -17,6 +17,21 @@ Poisson(lambda_ij). Passengers of the same second queue in the order drawn,
 which is a uniformly random order of simultaneous arrivals. About 36k + 46k
 raw 64-bit draws per 10-hour episode of the paper's 20 zones instead of 14M Poisson draws.
 
+Time bins (a demand model with several bins, :mod:`sim.scenario`). The rates are
+piecewise constant: lambda_ij(b) in the steps of bin b (episode step 0 is the first
+bin's start). The process is then a non-homogeneous Poisson process drawn exactly,
+bin by bin, with the same two draws: the T per-second uniforms come first, as
+before, and second t of bin b is inverted through the CDF of Poisson(Lambda_b),
+Lambda_b = sum lambda_ij(b); then one uniform per passenger, in arrival order, and
+a passenger of bin b gets the pair (i, j) with probability lambda_ij(b) / Lambda_b
+(bin b's alias table). A bin whose rates are all 0 has Lambda_b = 0, its CDF is
+[1], and nobody arrives in it. With one bin this is the same code and the same
+draws, bit for bit. The arguments named ``demand`` below take an (n, n) rate
+matrix (one bin) or anything with ``rates``, ``bin_offsets_s``, ``span_s`` and
+``bins`` (a :class:`~sim.scenario.Scenario` or a
+:class:`~common.demand_model.DemandModel`); a horizon beyond the bins' span is a
+:class:`~common.errors.UserError`.
+
 Patience (``sim.patience_s``, optional). With a mean patience P the k-th
 passenger in arrival order gets an exponential patience tau_k of mean P
 seconds (what :mod:`sim.core` does with it is in its docstring). The draws
@@ -29,6 +44,7 @@ patience nothing is drawn and ``Arrivals.patience`` is None.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import numba
@@ -193,10 +209,73 @@ def with_patience(arrivals: Arrivals, patience_s: float | None, rng: np.random.G
     return arrivals._replace(patience=rng.exponential(float(patience_s), arrivals.count))
 
 
-def sample_episode(lam: np.ndarray, horizon_s: int, ss: np.random.SeedSequence,
+def piecewise(demand, horizon_s: int) -> tuple[np.ndarray, np.ndarray]:
+    """(rates (B, n, n), the step at which each bin starts (B,)) of ``demand`` (see the module docstring).
+
+    Checks that ``horizon_s`` lies within the bins of a multi-bin demand.
+    """
+    if isinstance(demand, np.ndarray) or not hasattr(demand, "rates"):
+        return np.asarray(demand, dtype=np.float64)[None], np.zeros(1, np.int64)
+    from sim.scenario import check_horizon
+
+    check_horizon(horizon_s, demand.span_s, demand.bins)
+    return np.asarray(demand.rates, dtype=np.float64), np.asarray(demand.bin_offsets_s, dtype=np.int64)
+
+
+def bin_edges(starts: np.ndarray, horizon_s: int) -> np.ndarray:
+    """(B + 1,) steps: bin b covers steps edges[b] .. edges[b + 1] - 1 of a ``horizon_s``-step episode."""
+    return np.append(np.minimum(starts, horizon_s), horizon_s).astype(np.int64)
+
+
+def sample_piecewise(rates: np.ndarray, starts: np.ndarray, horizon_s: int,
+                     rng: np.random.Generator) -> Arrivals:
+    """Passengers of piecewise-constant rates ``rates[b]`` from step ``starts[b]`` on (the module docstring).
+
+    One bin is :func:`sample_arrivals` itself (the same draws, bit for bit).
+    """
+    if len(rates) == 1:
+        return sample_arrivals(rates[0], horizon_s, rng)
+    T, n = int(horizon_s), rates.shape[1]
+    edges = bin_edges(starts, T)
+    tables = _bin_tables(np.ascontiguousarray(rates, dtype=np.float64).tobytes(), rates.shape)
+    bits = rng.bit_generator
+    raw = bits.random_raw(T)  # as sample_arrivals: one uniform per second first, then one per passenger
+    counts = np.zeros(T, np.int64)
+    for b, (cdf, guide, _, _) in enumerate(tables):
+        lo, hi = edges[b], edges[b + 1]
+        if hi > lo:
+            counts[lo:hi] = _counts(raw[lo:hi], cdf, guide)
+    time = np.repeat(np.arange(T, dtype=np.int32), counts)
+    marks = bits.random_raw(len(time))
+    cut = np.searchsorted(time, edges, side="left")  # the first passenger of each bin
+    origin, dest = np.empty(len(time), np.int32), np.empty(len(time), np.int32)
+    for b, (_, _, thresh, alias) in enumerate(tables):
+        a, z = cut[b], cut[b + 1]
+        if z > a:  # a bin with passengers has Lambda_b > 0, so it has an alias table
+            origin[a:z], dest[a:z] = _marks(marks[a:z], thresh, alias, n)
+    return Arrivals(time=time, origin=origin, dest=dest)
+
+
+@functools.lru_cache(maxsize=8)
+def _bin_tables(rates: bytes, shape: tuple[int, int, int]) -> list[tuple]:
+    """Per bin: the count CDF and its guide table, and the marks' alias table (None for a bin without
+    demand). Cached by the rates' bytes: every episode of a run draws from the same bins."""
+    out = []
+    for lam in np.frombuffer(rates, dtype=np.float64).reshape(shape):
+        cdf = poisson_cdf(float(lam.sum()))
+        flat = lam.ravel()
+        thresh, alias = _alias_table(flat / flat.sum()) if flat.sum() > 0 else (None, None)
+        out.append((cdf, guide_table(cdf), thresh, alias))
+    return out
+
+
+def sample_episode(demand, horizon_s: int, ss: np.random.SeedSequence,
                    patience_s: float | None = None) -> Arrivals:
-    """The passengers of the episode whose SeedSequence is ``ss`` (with patience of that mean, if given)."""
-    arrivals = sample_arrivals(lam, horizon_s, episode_streams(ss)["arrivals"])
+    """The passengers of the episode whose SeedSequence is ``ss`` (with patience of that mean, if given).
+
+    ``demand``: an (n, n) rate matrix or a binned demand (see the module docstring).
+    """
+    arrivals = sample_piecewise(*piecewise(demand, horizon_s), horizon_s, episode_streams(ss)["arrivals"])
     if patience_s is None:
         return arrivals
     return with_patience(arrivals, patience_s, patience_rng(ss))
@@ -252,7 +331,7 @@ def deadlines(arrivals: Arrivals, horizon: int) -> tuple[np.ndarray, np.ndarray]
 PAPER_EPISODE_SEED = 0
 
 
-def paper_episode(lam: np.ndarray, horizon_s: int, seed: int = PAPER_EPISODE_SEED,
+def paper_episode(demand, horizon_s: int, seed: int = PAPER_EPISODE_SEED,
                   patience_s: float | None = None) -> Arrivals:
     """The paper's own test episode, drawn as the authors' simulator draws it.
 
@@ -266,14 +345,19 @@ def paper_episode(lam: np.ndarray, horizon_s: int, seed: int = PAPER_EPISODE_SEE
     second queue by origin, then destination. The authors drew no patience: with
     ``patience_s`` it comes from ``patience_rng(SeedSequence(seed))``, apart from
     the legacy stream, so the passengers stay exactly the authors'.
+
+    With time bins (``demand`` binned, see the module docstring) second t of bin b uses
+    p_ij(b) = 1 - exp(-lambda_ij(b)) against the same uniforms; one bin is the authors' draw.
     """
-    lam = np.asarray(lam, dtype=np.float64)
-    n = lam.shape[0]
-    p = 1.0 - np.exp(-lam)  # as the authors compute it (not expm1): the same floats, the same draws
+    rates, starts = piecewise(demand, horizon_s)
+    n = rates.shape[1]
+    p = 1.0 - np.exp(-rates)  # as the authors compute it (not expm1): the same floats, the same draws
+    # p of each second's bin: one row per second with bins, one row for every second without
+    step_bin = np.repeat(np.arange(len(p)), np.diff(bin_edges(starts, int(horizon_s)))) if len(p) > 1 else [0]
     rs = np.random.RandomState(seed)  # the legacy generator: its stream is what the authors drew
     times, origins, dests = [], [], []
     for i in range(n):
-        t, j = np.nonzero(p[i][None, :] > rs.uniform(0.0, 1.0, size=(int(horizon_s), n)))
+        t, j = np.nonzero(p[step_bin, i] > rs.uniform(0.0, 1.0, size=(int(horizon_s), n)))
         times.append(t)
         origins.append(np.full(len(t), i))
         dests.append(j)

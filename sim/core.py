@@ -31,7 +31,9 @@ seconds. A deadline at or after T never comes. The deadlines are sorted once
 per episode (``ab``), so a step checks one entry. The FCFS lists are singly
 linked, so one who leaves stays in its list, flagged; p_i drops at once, and
 matching skips it (lazy deletion: each is skipped at most once, as the head
-moves past it). Without patience that code is not even compiled in.
+moves past it). Without patience that code is not even compiled in. A flag is
+the step s a passenger stopped waiting at: s + 1 matched, -(s + 1) left, 0 waiting;
+time bins run these steps too, deadlines or not, for each passenger's wait.
 
 Accounting. The post-matching queue q[t] = sum_i p_i is recorded every step
 (``area``), so by Little's law in its exact discrete form
@@ -39,7 +41,7 @@ sum_t q[t] = (sum of waits of the served) + (sum of waits of those who left,
 arrival to leaving) + (sum over those still waiting of the steps they have
 waited); :func:`~sim.episode.check_invariants` checks this, and that every
 node's arrivals are its served + abandoned + still waiting, and the
-conservation of vehicles. The reward interval of the decision
+conservation of vehicles (and with time bins the per-bin waits). The reward interval of the decision
 at t covers the steps t..t+Delta-1 (``last_area`` / ``last_steps``), so the
 intervals tile the horizon.
 
@@ -66,7 +68,7 @@ import numba
 import numpy as np
 
 from sim.arrivals import Arrivals, deadlines
-from sim.episode import EpisodeResult, InvariantError, check_invariants  # noqa: F401 (InvariantError: re-exported)
+from sim.episode import EpisodeResult, InvariantError, check_invariants, reached_bins, waits_by_bin  # noqa: F401
 from sim.scenario import Scenario
 
 _JIT = dict(cache=True, nogil=True, boundscheck=False)
@@ -91,12 +93,12 @@ class Net(NamedTuple):
 
 
 # The patience state of the Batch. Rows of ``ab`` (B, 3, cap): the deadlines d < T ascending,
-# the passenger of each, and each passenger k's state (0 waiting or not yet arrived, 1 matched, 2 left).
+# the passenger of each, and passenger k's state (0 waiting or not arrived, s + 1 / -(s + 1): matched / left at s).
 DEADLINE, WHO, GONE = 0, 1, 2
-# Columns of ``ab_count`` (B, 5 + n): the next deadline, the number of deadlines, the total wait of
-# those who left (arrival to leaving), how many left in the last interval, 1 if the passengers have a
-# patience; then, from AB_NODE, how many left unserved from each origin i.
-AB_NEXT, AB_LEN, AB_WAIT, AB_LAST, AB_ON, AB_NODE = 0, 1, 2, 3, 4, 5
+# Columns of ``ab_count`` (B, 6 + n): the next deadline, the number of deadlines, the total wait of those
+# who left (arrival to leaving), how many left in the last interval, 1 if the passengers have a patience,
+# 1 if GONE is kept without deadlines (time bins); then, from AB_NODE, how many left from each origin i.
+AB_NEXT, AB_LEN, AB_WAIT, AB_LAST, AB_ON, AB_KEEP, AB_NODE = 0, 1, 2, 3, 4, 5, 6
 
 
 class Batch(NamedTuple):
@@ -213,7 +215,7 @@ def _send(due, due_bits, in_transit, count, tt, mask, t, i, j, a):
 def _match(i, t, v, qlen, head, nxt, ev_time, ev_dest, due, due_bits, in_transit, x_count, tt, mask, gone, lazy):
     """Match x_i = min(p_i, v_i) waiting passengers of node i at step t, oldest first: returns (x, waits).
 
-    With ``lazy`` (patience) it skips those who left and flags the matched in ``gone`` (1 matched, 2 left).
+    With ``lazy`` (patience or time bins) it skips those who left and flags the matched: ``gone`` = t + 1.
     """
     ui = _U(i)
     x = min(qlen[ui], v[ui])
@@ -221,9 +223,9 @@ def _match(i, t, v, qlen, head, nxt, ev_time, ev_dest, due, due_bits, in_transit
     w = 0
     for _ in range(x):
         if lazy:  # p_i counts only those still waiting, so one of them follows the ones skipped
-            while gone[_U(q)] == 2:
+            while gone[_U(q)] < 0:
                 q = nxt[_U(q)]
-            gone[_U(q)] = 1
+            gone[_U(q)] = t + 1
         uq = _U(q)
         w += t - ev_time[uq]
         _send(due, due_bits, in_transit, x_count, tt, mask, t, i, ev_dest[uq], 1)
@@ -269,7 +271,7 @@ def _step(t, k, end, v, qlen, head, last, nxt, ev_node, ev_time, ev_dest, due, d
             v[ui] -= 1
             matched += 1
             if lazy:
-                gone[uk] = 1
+                gone[uk] = t + 1
         else:  # join the queue (after matching, v_i = 0 whenever p_i > 0)
             if qlen[ui] == 0:
                 head[ui] = k
@@ -298,8 +300,8 @@ def _record_sample(st, net, b):
 @numba.njit(**_INLINE)
 def _run_interval(st, net, b):
     """Record q from the decision step on and advance to the next decision (or the horizon)."""
-    # Two copies of the steps, each compiled for its case: without patience none of its code is there.
-    if st.ab_count[b, AB_LEN] > 0:
+    # Two copies of the steps, compiled each for its case: without patience or time bins none of it is there.
+    if st.ab_count[b, AB_LEN] > 0 or st.ab_count[b, AB_KEEP] > 0:
         _run_steps(st, net, b, True)
     else:
         _run_steps(st, net, b, False)
@@ -338,7 +340,7 @@ def _run_steps(st, net, b, lazy):
             uk = _U(st.ab[ub, WHO, _U(ap)])
             ap += 1
             if gone[uk] == 0:
-                gone[uk] = 2
+                gone[uk] = -(t + 1)
                 o = ev_node[uk]
                 qlen[_U(o)] -= 1
                 st.ab_count[ub, _U(AB_NODE + o)] += 1
@@ -487,10 +489,11 @@ def advance(st, net, y, clip, status):
 
 
 @numba.njit(**_JIT)
-def load_episode(st, net, b, time, origin, dest, v0, ab_time, ab_who, patient):
+def load_episode(st, net, b, time, origin, dest, v0, ab_time, ab_who, patient, keep):
     """Put an episode's passengers (in arrival order) and initial fleet into slot b; run step 0.
 
     ``ab_time``/``ab_who``: the deadlines before T, ascending, and whose they are (empty: no patience).
+    ``keep``: flag every passenger (``GONE``) even without deadlines (time bins).
     """
     n = st.v.shape[1]
     N = time.shape[0]
@@ -500,11 +503,12 @@ def load_episode(st, net, b, time, origin, dest, v0, ab_time, ab_who, patient):
     st.ev_dest[b, :N] = dest
     st.ab[b, DEADLINE, :M] = ab_time
     st.ab[b, WHO, :M] = ab_who
-    if M > 0:
+    if M > 0 or keep:
         st.ab[b, GONE, :N] = 0
     st.ab_count[b] = 0
     st.ab_count[b, AB_LEN] = M
     st.ab_count[b, AB_ON] = patient
+    st.ab_count[b, AB_KEEP] = keep
     for a in (st.qlen, st.head, st.last, st.in_transit):
         a[b] = 0
     st.v[b] = v0
@@ -532,7 +536,7 @@ def load_episode(st, net, b, time, origin, dest, v0, ab_time, ab_who, patient):
         k, arrived, matched, w = _step(
             0, 0, N, st.v[b], st.qlen[b], st.head[b], st.last[b], st.nxt[b], st.ev_node[b], st.ev_time[b],
             st.ev_dest[b], st.due[b], st.due_bits[b], st.in_transit[b], st.x_count[b], net.tt, net.mask,
-            st.ab[b, GONE], M > 0)
+            st.ab[b, GONE], M > 0 or keep)
         st.ev_ptr[b] = k
         st.waiting[b] = arrived - matched
         st.served[b] = matched
@@ -597,6 +601,7 @@ class BatchSim:
             mu = scenario.expected_arrivals(self.horizon)
             capacity = int(mu + 6 * np.sqrt(mu) + 16)
         self.st = allocate(batch_size, self.n, ring, self.decisions, capacity)
+        self.bin_starts = reached_bins(scenario, self.horizon)  # time bins: each passenger's wait is kept
         self.v0 = scenario.initial_vehicles()
         self._status = np.zeros(batch_size, np.int64)
 
@@ -620,7 +625,7 @@ class BatchSim:
             raise ValueError("arrival steps must lie in [0, horizon)")
         ab_time, ab_who = deadlines(arrivals, self.horizon)
         load_episode(self.st, self.net, b, arrivals.time, arrivals.origin, arrivals.dest, self.v0, ab_time, ab_who,
-                     arrivals.patience is not None)
+                     arrivals.patience is not None, self.bin_starts is not None)
 
     def reset(self, arrivals: list[Arrivals]) -> None:
         if len(arrivals) != self.batch_size:
@@ -688,6 +693,7 @@ class BatchSim:
             samples_p=st.samples_p[b, :k].copy(), samples_v=st.samples_v[b, :k].copy(),
             abandoned=int(st.ab_count[b, AB_NODE:].sum()), abandoned_wait_s=int(st.ab_count[b, AB_WAIT]),
             abandoned_by_zone=st.ab_count[b, AB_NODE:].copy(), patience=bool(st.ab_count[b, AB_ON]),
+            **({} if self.bin_starts is None else waits_by_bin(st, b, self.bin_starts, self.horizon)),
         )
 
     def check_invariants(self, b: int) -> None:

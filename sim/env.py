@@ -4,10 +4,11 @@
 :class:`RebalanceVectorEnv` steps B episodes at once with the batched core and
 is what PPO trains on. Both share :class:`Encoding`, which defines:
 
-Observation (float32, length n * (3 + K), K = ``obs_due_intervals``), at a
-decision step after matching, in blocks of n (node order of the scenario):
+Observation (float32, length n * (3 + K), K = ``obs_due_intervals``; + 3 with
+time bins), at a decision step after matching, in blocks of n (node order of the
+scenario):
 
-    [ p_i | v_i | due_i^1 | ... | due_i^K | later_i ] / (m / n)
+    [ p_i | v_i | due_i^1 | ... | due_i^K | later_i ] / (m / n)   [ sin c | cos c | t / T ]
 
 p_i passengers waiting, v_i idle vehicles, due_i^k the vehicles (occupied or
 empty) reaching node i in decision interval k (steps t+(k-1)Delta+1 ..
@@ -16,6 +17,14 @@ n^2 t_max departure history by what it implies for the next K decisions.
 Every count is divided by the fleet's fair share m / n, so a value of 1 means
 "one zone's share of the fleet" whatever the fleet size (the blocks v, due
 and later sum to n over all nodes); p is not bounded above.
+
+Time of day (only when the demand model has several time bins, so that the
+rates change within an episode): three values follow the blocks, unscaled. c is
+the clock time of the decision, 2 pi (s_0 + t) / 86,400 with s_0 the first bin's
+start in seconds after midnight (sin and cos, so that 23:59 lies next to 00:00),
+and t / T the elapsed fraction of the episode's T = ``horizon_s`` steps (the
+policy's horizon: where the episode is truncated). With one bin the demand does
+not depend on the time and the observation is exactly the blocks, as before.
 
 Action: ``MultiDiscrete([k + 1] * n)``. a_i = 0 keeps node i's vehicles; a_i = c
 in 1..k sends floor(dpr * v_i) idle vehicles (dpr = ``dispatch_ratio``, v_i =
@@ -55,8 +64,9 @@ wait too long leave unserved; ``abandon_weight`` w (``reward.abandon_weight``)
 then adds -w * (riders who left during the decision's interval) to r, and
 ``info``/``infos`` carry that count as ``abandoned``.
 
-Episodes last ``horizon_s / rebalance_interval`` decisions (360) and end by
-truncation, never termination: the SMDP has no terminal state.
+Episodes last ``horizon_s / rebalance_interval`` decisions (360; a 16-hour day of
+hourly bins: 576) and end by truncation, never termination: the SMDP has no
+terminal state. With time bins ``horizon_s`` may not exceed the bins' span.
 """
 
 from __future__ import annotations
@@ -69,6 +79,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from common.demand_model import DAY_S
 from sim.arrivals import sample_episode
 from sim.core import BatchSim
 from sim.objective import Objective
@@ -76,6 +87,7 @@ from sim.scenario import Scenario, load_model_dir
 from sim.schema import RewardParams, SimParams
 
 ENV_ID = "sim/Rebalance-v0"
+TIME_FEATURES = 3  # sin and cos of the clock time, the elapsed fraction (with time bins only)
 EPISODE_KEYS = ("avg_wait_min", "total_wait_min", "evmt_miles", "rebalance_trips", "served", "arrivals",
                 "weighted_wait_s", "abandoned")
 _SIM, _REWARD = SimParams(), RewardParams()  # the env's defaults are the params file's defaults
@@ -84,7 +96,11 @@ _EPS = 1e-9
 
 
 class Encoding:
-    """Observation, action and reward of the SMDP for one scenario (see the module docstring)."""
+    """Observation, action and reward of the SMDP for one scenario (see the module docstring).
+
+    ``obs_dim`` is n (3 + K), plus the 3 time-of-day values when the scenario has time bins
+    (``time_features``); ``horizon_s`` is the T of their elapsed fraction t / T.
+    """
 
     def __init__(
         self, scenario: Scenario, alpha: float, neighbors: int | str, dispatch_ratio: float, obs_due_intervals: int,
@@ -92,6 +108,7 @@ class Encoding:
         evmt_unit: str = _REWARD.evmt_unit,
         queue_weights: str = _REWARD.queue_weights,
         abandon_weight: float = _REWARD.abandon_weight,
+        horizon_s: int = _SIM.horizon_s,
     ):
         if not 0.0 < dispatch_ratio <= 1.0:
             raise ValueError(f"dispatch_ratio must be in (0, 1], got {dispatch_ratio}")
@@ -108,23 +125,54 @@ class Encoding:
         # dest[i, a]: where action a of node i sends vehicles (a = 0: itself, i.e. nowhere).
         self.dest = np.concatenate([np.arange(self.n)[:, None], self.nbr], axis=1)
         self.scale = max(scenario.fleet / self.n, 1.0)
-        self.obs_dim = self.n * (3 + self.k_intervals)
-        self.single_observation_space = spaces.Box(0.0, np.inf, shape=(self.obs_dim,), dtype=np.float32)
+        self.horizon_s = int(horizon_s)
+        self.time_features = TIME_FEATURES if scenario.n_bins > 1 else 0
+        self.obs_dim = self.n * (3 + self.k_intervals) + self.time_features
+        self.single_observation_space = self._space()
         self.single_action_space = spaces.MultiDiscrete(np.full(self.n, self.nbr.shape[1] + 1, dtype=np.int64))
+
+    def _space(self) -> spaces.Box:
+        if not self.time_features:  # the one-bin space, exactly as before
+            return spaces.Box(0.0, np.inf, shape=(self.obs_dim,), dtype=np.float32)
+        counts = self.obs_dim - self.time_features
+        low = np.concatenate([np.zeros(counts), [-1.0, -1.0, 0.0]]).astype(np.float32)
+        high = np.concatenate([np.full(counts, np.inf), [1.0, 1.0, 1.0]]).astype(np.float32)
+        return spaces.Box(low, high, dtype=np.float32)
+
+    def describe(self) -> str:
+        """The observation's layout in words (for errors naming a mismatch)."""
+        text = f"{self.n} zones x {3 + self.k_intervals} blocks"
+        if self.time_features:
+            text += f" + {self.time_features} time-of-day values ({self.scenario.bins_text()})"
+        return text
+
+    def time_block(self, t) -> np.ndarray:
+        """(B, 3) float32: sin and cos of the clock time of steps ``t``, and t / T (see the module docstring)."""
+        t = np.asarray(t, dtype=np.float64)
+        angle = 2.0 * np.pi * (self.scenario.day_start_s + t) / DAY_S
+        return np.stack([np.sin(angle), np.cos(angle), t / self.horizon_s], axis=1).astype(np.float32)
 
     def observe(self, sim: BatchSim) -> np.ndarray:
         """(B, obs_dim) observations of the current decision states of a batch."""
-        return self.observe_arrays(sim.p, sim.v, sim.due(self.k_intervals), sim.in_transit)
+        return self.observe_arrays(sim.p, sim.v, sim.due(self.k_intervals), sim.in_transit, sim.t)
 
-    def observe_arrays(self, p, v, due, in_transit) -> np.ndarray:
-        """The same from a :class:`~sim.policies.base.DecisionBatch`'s arrays (due may look further ahead)."""
+    def observe_arrays(self, p, v, due, in_transit, t=None) -> np.ndarray:
+        """The same from a :class:`~sim.policies.base.DecisionBatch`'s arrays (due may look further ahead).
+
+        ``t`` (B,), the decision steps, is needed with time bins only.
+        """
         p, v, in_transit = np.asarray(p), np.asarray(v), np.asarray(in_transit)
         due = np.asarray(due)[:, : self.k_intervals]
         if due.shape[1] != self.k_intervals:
             raise ValueError(f"need {self.k_intervals} intervals of vehicles due, got {due.shape[1]}")
         later = in_transit - due.sum(axis=1)
         obs = np.concatenate([p, v, due.reshape(len(p), -1), later], axis=1)
-        return (obs / self.scale).astype(np.float32)
+        obs = (obs / self.scale).astype(np.float32)
+        if not self.time_features:
+            return obs
+        if t is None:
+            raise ValueError("the demand model has time bins: the observation needs the decision steps t")
+        return np.concatenate([obs, self.time_block(t)], axis=1)
 
     def actions_to_y(self, actions: np.ndarray, v: np.ndarray) -> np.ndarray:
         """(B, n) actions and (B, n) idle vehicles -> (B, n, n) y."""
@@ -179,12 +227,12 @@ class RebalanceEnv(gym.Env):
     ):
         super().__init__()
         self.scenario = _scenario(scenario, model_dir, fleet)
+        self.horizon_s = self.scenario.check_horizon(int(horizon_s))
         self.enc = Encoding(self.scenario, alpha, neighbors, dispatch_ratio, obs_due_intervals, rebalance_interval,
-                            evmt_unit, queue_weights, abandon_weight)
+                            evmt_unit, queue_weights, abandon_weight, self.horizon_s)
         self.patience_s = patience_s
         self.alpha = self.enc.alpha
         self.reward_scale = float(reward_scale)
-        self.horizon_s = int(horizon_s)
         self.sim = BatchSim(self.scenario, 1, horizon_s, rebalance_interval,
                             queue_weights=self.enc.objective.queue_weights)
         self.observation_space = self.enc.single_observation_space
@@ -196,7 +244,7 @@ class RebalanceEnv(gym.Env):
         ss = (options or {}).get("seed_sequence")
         if ss is None:
             ss = np.random.SeedSequence(int(self.np_random.integers(0, 2**63 - 1)))
-        self.sim.load(0, sample_episode(self.scenario.lam, self.horizon_s, ss, self.patience_s))
+        self.sim.load(0, sample_episode(self.scenario, self.horizon_s, ss, self.patience_s))
         self._started = True
         return self.enc.observe(self.sim)[0], {"t": int(self.sim.t[0])}
 
@@ -259,12 +307,12 @@ class RebalanceVectorEnv(VectorEnv):
     ):
         self.num_envs = int(num_envs)
         self.scenario = _scenario(scenario, model_dir, fleet)
+        self.horizon_s = self.scenario.check_horizon(int(horizon_s))
         self.enc = Encoding(self.scenario, alpha, neighbors, dispatch_ratio, obs_due_intervals, rebalance_interval,
-                            evmt_unit, queue_weights, abandon_weight)
+                            evmt_unit, queue_weights, abandon_weight, self.horizon_s)
         self.patience_s = patience_s
         self.alpha = self.enc.alpha
         self.reward_scale = float(reward_scale)
-        self.horizon_s = int(horizon_s)
         self.sim = BatchSim(self.scenario, self.num_envs, horizon_s, rebalance_interval,
                             queue_weights=self.enc.objective.queue_weights)
         self.single_observation_space = self.enc.single_observation_space
@@ -278,7 +326,7 @@ class RebalanceVectorEnv(VectorEnv):
 
     def _new_episode(self, b: int) -> None:
         ss = self._slots[b].spawn(1)[0]
-        self.sim.load(b, sample_episode(self.scenario.lam, self.horizon_s, ss, self.patience_s))
+        self.sim.load(b, sample_episode(self.scenario, self.horizon_s, ss, self.patience_s))
         self._return[b] = 0.0
         self._length[b] = 0
 

@@ -33,11 +33,21 @@ class EpisodeResult:
     abandoned_wait_s: int = 0  # their waits, arrival to leaving (included in total_wait_s)
     abandoned_by_zone: np.ndarray | None = None  # (n,) of them per origin zone
     patience: bool = False  # the passengers had a patience: scalars() then reports abandonment
+    # Time bins (None with one bin): per bin of arrival, for the bins the horizon reaches.
+    arrivals_by_bin: np.ndarray | None = None  # (B,) passengers who arrived in bin b
+    wait_by_bin_s: np.ndarray | None = None  # (B,) their total wait as total_wait_s counts it (to T if waiting)
 
     @property
     def avg_wait_min(self) -> float:
         """Total wait over all arrivals (the paper's 'cost of waiting' / passengers)."""
         return self.total_wait_s / self.arrivals / 60.0 if self.arrivals else 0.0
+
+    @property
+    def avg_wait_by_bin_min(self) -> np.ndarray | None:
+        """(B,) the average wait of the passengers who arrived in each bin (0 for a bin without any)."""
+        if self.wait_by_bin_s is None:
+            return None
+        return self.wait_by_bin_s / np.maximum(self.arrivals_by_bin, 1) / 60.0
 
     @property
     def total_wait_min(self) -> float:
@@ -66,6 +76,33 @@ class EpisodeResult:
         return out
 
 
+def passenger_waits(st, b: int) -> np.ndarray:
+    """(arrived,) each arrived passenger's wait so far in episode b: the step it stopped waiting at (its
+    GONE flag, matched or left; still waiting: the steps recorded) minus its arrival. Valid where the
+    episode keeps the flags (patience or time bins)."""
+    from sim.core import GONE
+
+    arrived = int(st.ev_ptr[b])
+    gone = st.ab[b, GONE, :arrived].astype(np.int64)
+    last = np.where(gone == 0, st.area_steps[b], np.abs(gone) - 1)
+    return last - st.ev_time[b, :arrived]
+
+
+def reached_bins(scenario, horizon: int) -> np.ndarray | None:
+    """The steps at which the time bins an episode of ``horizon`` steps reaches start; None with one bin."""
+    starts = scenario.bin_offsets_s
+    return starts[starts < horizon] if scenario.n_bins > 1 else None
+
+
+def waits_by_bin(st, b: int, bin_starts: np.ndarray, horizon: int) -> dict:
+    """``arrivals_by_bin`` and ``wait_by_bin_s`` of episode b: per bin (starting at the steps
+    ``bin_starts``), the passengers who arrived in it and the sum of their waits."""
+    time = st.ev_time[b, : int(st.ev_ptr[b])]
+    cut = np.searchsorted(time, np.append(bin_starts, horizon), side="left")  # passengers sorted by arrival
+    total = np.concatenate([[0], np.cumsum(passenger_waits(st, b))])
+    return {"arrivals_by_bin": np.diff(cut), "wait_by_bin_s": total[cut[1:]] - total[cut[:-1]]}
+
+
 class InvariantError(AssertionError):
     """The simulator broke conservation or Little's law (a bug in the core)."""
 
@@ -80,6 +117,7 @@ def check_invariants(st, net, b: int, fleet: int) -> None:
         AB_NEXT,
         AB_NODE,
         AB_WAIT,
+        AB_KEEP,
         DEADLINE,
         GONE,
     )
@@ -104,6 +142,7 @@ def check_invariants(st, net, b: int, fleet: int) -> None:
     counts = st.ab_count[b]
     left = counts[AB_NODE:]
     lazy = int(counts[AB_LEN]) > 0
+    flagged = lazy or bool(counts[AB_KEEP])  # the GONE row holds each passenger's state (patience, time bins)
     if (left < 0).any() or (left.any() and not lazy):
         fail("passengers abandoned without a deadline")
     if arrived != int(st.served[b]) + int(left.sum()) + int(st.waiting[b]) or int(p.sum()) != int(st.waiting[b]):
@@ -118,10 +157,13 @@ def check_invariants(st, net, b: int, fleet: int) -> None:
         fail("a trip from a node to itself")
     if st.done[b] and arrived != int(st.n_pass[b]):
         fail("episode ended before every passenger arrived")
-    if lazy:
+    if flagged:
         gone = st.ab[b, GONE, :arrived]
-        if int((gone == 2).sum()) != int(left.sum()) or int((gone == 1).sum()) != int(st.served[b]):
+        if int((gone < 0).sum()) != int(left.sum()) or int((gone > 0).sum()) != int(st.served[b]):
             fail("the matched / abandoned flags disagree with the counts")
+        if (np.abs(gone.astype(np.int64)) > int(st.area_steps[b]) + 1).any():
+            fail("a passenger flagged as matched or gone after the current step")
+    if lazy:
         ptr, end = int(counts[AB_NEXT]), int(counts[AB_LEN])
         if ptr > end or (ptr < end and int(st.ab[b, DEADLINE, ptr]) <= int(st.t[b])):
             fail("a deadline that has come was not processed")
@@ -136,8 +178,8 @@ def check_invariants(st, net, b: int, fleet: int) -> None:
         for _ in range(arrived):
             if not 0 <= q < arrived or st.ev_node[b, q] != i or q <= prev:
                 fail(f"queue of node {i} is corrupt")
-            state = int(st.ab[b, GONE, q]) if lazy else 0
-            if state == 1:
+            state = int(st.ab[b, GONE, q]) if flagged else 0
+            if state > 0:
                 fail(f"queue of node {i} holds a matched passenger")
             if state == 0:
                 count += 1
@@ -152,6 +194,10 @@ def check_invariants(st, net, b: int, fleet: int) -> None:
     served_w, left_w = int(st.wait_served[b]), int(counts[AB_WAIT])
     if int(st.area[b]) != served_w + left_w + still:
         fail(f"Little's law: queue area {int(st.area[b])} != waits {served_w} + abandoned {left_w} + {still}")
+    if flagged:  # the passengers' own waits (with time bins: per bin of arrival) add up to the same
+        waits = passenger_waits(st, b)
+        if (waits < 0).any() or int(waits.sum()) != int(st.area[b]):
+            fail(f"the passengers' waits add up to {int(waits.sum())}, not the queue area {int(st.area[b])}")
     evmt = float((st.y_count[b] * net.dist).sum())
     if not np.isclose(evmt, float(st.evmt[b]), rtol=1e-9, atol=1e-9):
         fail(f"EVMT {float(st.evmt[b])} != sum of rebalancing trips x d_ij {evmt}")

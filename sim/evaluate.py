@@ -33,6 +33,12 @@ Outputs, in ``--out``:
   rel_evmt are per-episode ratios to MaxWeight on the same passengers, then
   averaged (null without MaxWeight, or when MaxWeight has no EVMT).
   ci95 is the t-interval of the mean across episodes (null for one episode).
+  With time bins (a demand model of several, :mod:`sim.scenario`) every block of the
+  Poisson episodes also has ``by_bin``: per bin of arrival, for the bins the horizon
+  reaches, the mean ``arrivals`` and ``avg_wait_min`` (the mean over episodes of the
+  average wait of the passengers who arrived in that bin); and ``settings`` has
+  ``bins`` and ``fluid_bound`` (:func:`sim.fluid.binned_summary`: the peak bin's
+  bound ``min_fleet``, which bin, every bin's bound and the mean rate's).
   With ``sim.patience_s`` (impatient passengers, :mod:`sim.core`) every block,
   paper_episode included, also has ``abandoned`` (riders who left unserved) and
   ``abandon_rate`` (abandoned / arrivals), with their ci95, and ``settings`` the
@@ -187,10 +193,11 @@ def evaluate(
     from sim import fanout
 
     replayed = arrivals is not None
+    scenario.check_horizon(horizon_s)
     if not replayed:
-        arrivals = [sample_episode(scenario.lam, horizon_s, episode_seed_sequence(seed, e), patience_s)
+        arrivals = [sample_episode(scenario, horizon_s, episode_seed_sequence(seed, e), patience_s)
                     for e in range(episodes)]
-        arrivals.append(paper_episode(scenario.lam, horizon_s, patience_s=patience_s))  # the last of the batch
+        arrivals.append(paper_episode(scenario, horizon_s, patience_s=patience_s))  # the last of the batch
     episodes = len(arrivals) - (0 if replayed else 1)
     tasks = []
     for fleet in fleets:
@@ -214,7 +221,7 @@ def backpressure_readings(scenario: Scenario, fleets: list[int], config: PolicyC
     """Every reading of BackPressure (:data:`sim.policies.backpressure.READINGS`) on the paper's own episode."""
     from sim.policies.backpressure import READINGS, BackPressure
 
-    arrivals = [paper_episode(scenario.lam, horizon_s)]
+    arrivals = [paper_episode(scenario, horizon_s)]
     out = []
     for reading in READINGS:
         settings = {k: v for k, v in reading.items() if k != "label"}
@@ -297,13 +304,25 @@ def _means(cols: dict[str, np.ndarray], keys) -> dict:
     return {key: _r(float(cols[key].mean())) if np.isfinite(cols[key]).all() else None for key in keys}
 
 
+def by_bin(results: list[EpisodeResult]) -> dict | None:
+    """With time bins, per bin of arrival (the bins the horizon reaches): the mean arrivals and the mean
+    over episodes of the average wait of those passengers; None with one bin."""
+    if not results or results[0].arrivals_by_bin is None:
+        return None
+    arrivals = np.mean([r.arrivals_by_bin for r in results], axis=0)
+    wait = np.mean([r.avg_wait_by_bin_min for r in results], axis=0)
+    return {"arrivals": [_r(float(x)) for x in arrivals], "avg_wait_min": [_r(float(x)) for x in wait]}
+
+
 def _run_metrics(run: Run, base: Run | None) -> tuple[dict, dict[str, np.ndarray]]:
-    """The usual metric block of one run (means, ci95, solver, paper_episode) and its per-episode columns."""
+    """The usual metric block of one run (means, ci95, solver, paper_episode, by_bin) and its per-episode columns."""
     cols = _per_episode(run, base)
     keys = _with_patience(METRICS, run.results)
     m: dict = _means(cols, keys)
     m["episodes"] = len(run.results)
     m["ci95"] = {key: _ci95(cols[key]) for key in keys}
+    if (bins := by_bin(run.results)) is not None:  # time bins only: one-bin outputs keep their bytes
+        m["by_bin"] = bins
     if run.diagnostics:
         m["solver"] = run.diagnostics
     if run.paper is not None:
@@ -330,6 +349,8 @@ def _seeded_metrics(runs: list[Run], base: Run | None, base_cols: dict | None) -
     m["episodes"] = len(runs[0].results)
     m["ci95"] = {key: (ci_seeds_episodes(stacked[key]) if np.isfinite(stacked[key]).all() else None)
                  for key in keys}
+    if (bins := by_bin([r for run in runs for r in run.results])) is not None:  # pooled over seeds and episodes
+        m["by_bin"] = bins
     papers = [pm["paper_episode"] for _, pm, _ in per_seed if "paper_episode" in pm]
     if len(papers) == len(per_seed) and papers:
         m["paper_episode"] = {k: (None if any(p[k] is None for p in papers) else _r(np.mean([p[k] for p in papers])))
@@ -355,6 +376,17 @@ def metrics(runs: list[Run], settings: dict) -> dict:
         out["fleets"][str(fleet)] = entry
     out["settings"] = settings
     return out
+
+
+def bins_settings(scenario: Scenario, horizon_s: int) -> dict:
+    """With time bins, ``settings``' ``bins`` and ``fluid_bound`` (the peak bin's and each bin's,
+    :func:`sim.fluid.binned_summary`); {} with one bin, so that its outputs keep their bytes."""
+    if scenario.n_bins == 1:
+        return {}
+    from sim.fluid import binned_summary
+
+    return {"bins": [{"start": demand_model.clock(a), "end": demand_model.clock(b)} for a, b in scenario.bins],
+            "fluid_bound": binned_summary(scenario, horizon_s)}
 
 
 # ------------------------------------------------------------------- outputs
@@ -553,7 +585,8 @@ def main(argv: list[str] | None = None) -> None:
     seeds = training_seeds(prm.seed, prm.ppo.seeds)
     factories = policy_factories(list(ev.policies), config, seeds)
     scenario = load_model_dir(args.model_dir)
-    sizes = fleets_mod.resolve(list(ev.fleets), scenario)
+    scenario.check_horizon(sp.horizon_s)  # before any output is touched
+    sizes = fleets_mod.resolve(list(ev.fleets), scenario, sp.horizon_s)
     fleets = list(sizes.values())
     alt_model = demand_model.read(args.alt_model_dir) if args.alt_model_dir is not None else None
     replay_arrivals = None
@@ -598,6 +631,7 @@ def main(argv: list[str] | None = None) -> None:
         settings["training_seeds"] = seeds
     if any(fleets_mod.factor(f) is not None for f in ev.fleets):  # which absolute fleet each size became
         settings["fleet_sizes"] = {str(spec): m for spec, m in sizes.items()}
+    settings.update(bins_settings(scenario, sp.horizon_s))
     readings = None
     if "BackPressure" in ev.policies:
         readings = backpressure_readings(scenario, fleets, config, sp.horizon_s, sp.rebalance_interval)

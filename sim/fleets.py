@@ -6,7 +6,9 @@ fluid optimum), rounded up to whole vehicles: the natural unit when the network
 changes (20 zones need about 530 vehicles, the whole of Manhattan several
 thousand). The stages resolve the sizes once, from the model they run on, and
 everything after (model folders ``fleet_<m>``, metrics keys) uses the absolute
-numbers; ``evaluate`` records which size each one came from.
+numbers; ``evaluate`` records which size each one came from. With time bins the
+bound is the peak bin's (:func:`sim.fluid.fleet_bound`): ``"1.25x"`` is 1.25 times what
+the busiest bin an episode reaches needs.
 """
 
 from __future__ import annotations
@@ -31,8 +33,9 @@ def factor(spec: int | str) -> float | None:
     return None
 
 
-def resolve(specs: list[int | str], scenario) -> dict[int | str, int]:
-    """{spec: vehicles} for the sizes in ``specs``, relative ones from ``scenario``'s fluid bound."""
+def resolve(specs: list[int | str], scenario, horizon_s: int | None = None) -> dict[int | str, int]:
+    """{spec: vehicles} for the sizes in ``specs``, relative ones from ``scenario``'s fluid bound
+    (with time bins: the peak bin's among those an episode of ``horizon_s`` reaches, all when None)."""
     bound = None
     out: dict[int | str, int] = {}
     for spec in specs:
@@ -41,9 +44,9 @@ def resolve(specs: list[int | str], scenario) -> dict[int | str, int]:
             out[spec] = int(spec)
             continue
         if bound is None:
-            from sim.fluid import fluid_bounds
+            from sim.fluid import fleet_bound
 
-            bound = fluid_bounds(scenario.lam, scenario.tt, scenario.dist).min_fleet
+            bound = fleet_bound(scenario, horizon_s)
         out[spec] = max(1, math.ceil(f * bound - 1e-9))  # 1e-9: 1.0x of a whole bound stays that bound
     values = list(out.values())
     if len(set(values)) != len(values):

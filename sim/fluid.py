@@ -11,6 +11,20 @@ solved here as a linear program with HiGHS. By Little's law the vehicles busy
 on average are ``sum_ij lambda_ij t_ij`` (occupied) plus ``sum_ij r_ij t_ij``
 (empty): no policy can serve the demand in the long run with fewer vehicles,
 and every policy must drive at least ``sum_ij d_ij r_ij`` empty miles per second.
+
+Time bins (a demand model whose rates change between bins, :mod:`sim.scenario`).
+The bound above is a steady state, and within a bin the rates are constant, so
+each bin has its own bound, computed from its lambda_ij(b) (:func:`bin_bounds`).
+The fleet must cover the busiest of them, the **peak bin's** bound: bins last an
+hour, many times the trips' minutes, so the network comes close to each bin's
+steady state, and at the peak the vehicles busy on average are that bin's
+bound. That is the bound of a multi-bin model (:func:`fleet_bound`, what a fleet
+of ``"1.25x"`` multiplies); it is a quasi-stationary bound (the transients
+between bins are ignored), not a proof for bins shorter than the trips. The
+bound of the length-weighted mean rate is reported beside it: it is lower than
+the peak's, and a fleet sized by it would be short at the peak. Only the bins an
+episode of ``horizon_s`` reaches count. With one bin all of this is the one
+bound of the rate matrix.
 """
 
 from __future__ import annotations
@@ -68,3 +82,35 @@ def fluid_bounds(lam: np.ndarray, tt: np.ndarray, dist: np.ndarray) -> FluidBoun
         min_evmt_per_h=float((r * dist).sum() * 3600),
         min_rebalancing_trips_per_h=float(r.sum() * 3600),
     )
+
+
+def bin_bounds(scenario, horizon_s: int | None = None) -> list[FluidBounds]:
+    """The bound of each bin an episode of ``horizon_s`` steps reaches (all bins when None; one bin: one)."""
+    starts = scenario.bin_offsets_s
+    reached = len(starts) if horizon_s is None else max(1, int((starts < horizon_s).sum()))
+    return [fluid_bounds(lam, scenario.tt, scenario.dist) for lam in scenario.rates[:reached]]
+
+
+def fleet_bound(scenario, horizon_s: int | None = None) -> float:
+    """The fleet a demand needs at least: the one bound, or with several bins the peak bin's (module docstring)."""
+    if scenario.n_bins == 1:
+        return fluid_bounds(scenario.lam, scenario.tt, scenario.dist).min_fleet
+    return max(b.min_fleet for b in bin_bounds(scenario, horizon_s))
+
+
+def binned_summary(scenario, horizon_s: int | None = None) -> dict | None:
+    """The bound of a multi-bin model for metrics.json (None with one bin): the peak bin's ``min_fleet``,
+    which bin that is, every bin's bound and the mean rate's."""
+    if scenario.n_bins == 1:
+        return None
+    from common.demand_model import clock
+
+    per_bin = bin_bounds(scenario, horizon_s)
+    peak = max(range(len(per_bin)), key=lambda k: per_bin[k].min_fleet)
+    return {
+        "min_fleet": per_bin[peak].min_fleet,
+        "peak_bin": peak,
+        "mean_rate": fluid_bounds(scenario.lam, scenario.tt, scenario.dist).as_dict(),
+        "bins": [{"start": clock(a), "end": clock(b), **bounds.as_dict()}
+                 for (a, b), bounds in zip(scenario.bins, per_bin)],
+    }

@@ -21,7 +21,9 @@ distance matrix (``np.linalg.norm(d, ord=inf)``, 39.57 mi on the paper's
 table: ``evmt_unit: max_row_sum``) and weights zone i's queue by its share of
 all arrivals, w_i = sum_j lambda_ij / sum_ij lambda_ij (``queue_weights:
 arrival_share``), so its alpha weighs EVMT against waiting on another scale:
-alpha = 100 there is not alpha = 100 in miles. See ``paper/README.md``.
+alpha = 100 there is not alpha = 100 in miles. See ``paper/README.md``. With time
+bins (:mod:`sim.scenario`) the shares come from the day's mean rate, the same
+weights at every hour, so that the reward's scale does not jump between bins.
 
 Impatient passengers (``sim.patience_s``). ``reward.abandon_weight`` w adds
 -w per rider who leaves unserved during the decision's interval, so the

@@ -19,6 +19,11 @@ time in LocationID order, which is the scenario's matrix order). With fewer days
 (H < k: the default month has 5 held-out days for 10 windows) a day recurs within an episode,
 and ``info["days_repeat"]`` says so.
 
+Time bins (a demand model with several bins). Its recorded window is the bins' whole span (the
+trips' ``second`` counts from the first bin's start, as episode steps do), and an episode may not
+outlast the span: episode e is then the one day d_e, its trips of the first ``horizon_s``
+seconds (all of them when T is the span). One episode per replayed day, as above.
+
 Every policy sees the same passengers on the same episode, as with the Poisson episodes. The
 passengers have no patience (``Arrivals.patience`` None): the recorded trips say nothing of it.
 
@@ -39,8 +44,17 @@ from sim.arrivals import Arrivals
 from sim.scenario import Scenario
 
 
-def windows_per_episode(horizon_s: int, window_s: int) -> int:
-    """k = T / W, the recorded windows of one episode; T must be a whole number of windows."""
+def windows_per_episode(horizon_s: int, window_s: int, binned: bool = False) -> int:
+    """k = T / W, the recorded windows of one episode; T must be a whole number of windows.
+
+    ``binned`` (a model with time bins): one window (a day of the bins), of which the episode
+    replays the first T <= W seconds.
+    """
+    if binned:
+        if not 0 < horizon_s <= window_s:
+            raise UserError(f"sim.horizon_s = {horizon_s} is longer than the recorded window of {window_s} s "
+                            "(model.json window_s, the span of the time bins): a replayed episode is one day")
+        return 1
     if horizon_s <= 0 or horizon_s % window_s:
         raise UserError(f"sim.horizon_s = {horizon_s} is not a whole number of recorded windows of {window_s} s "
                         "(model.json window_s): eval.arrivals: replay lays whole windows end to end")
@@ -69,11 +83,18 @@ def _replayed(recorded: RecordedTrips, held_out_only: bool) -> tuple[dt.date, ..
     return days
 
 
-def _episode_rows(recorded: RecordedTrips, days: tuple[dt.date, ...]) -> tuple[np.ndarray, np.ndarray]:
-    """(row of each passenger, the window position of its day) of the episode made of ``days``."""
+def _episode_rows(recorded: RecordedTrips, days: tuple[dt.date, ...],
+                  horizon_s: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(row of each passenger, the window position of its day) of the episode made of ``days``.
+
+    ``horizon_s`` shorter than one window (time bins) keeps the trips of its first seconds only.
+    """
     slices = [recorded.rows_of(d) for d in days]
     rows = np.concatenate([np.arange(s.start, s.stop) for s in slices])
     position = np.repeat(np.arange(len(days)), [s.stop - s.start for s in slices])
+    if horizon_s is not None and horizon_s < recorded.window_s:
+        keep = recorded.second[rows] < horizon_s  # trips after the episode's end are not replayed
+        rows, position = rows[keep], position[keep]
     return rows, position
 
 
@@ -99,13 +120,13 @@ def replay_episodes(recorded: RecordedTrips | None, scenario: Scenario, horizon_
     and whether days repeat within an episode.
     """
     recorded, window_s = _check(recorded, window_s)
-    k = windows_per_episode(horizon_s, window_s)
+    k = windows_per_episode(horizon_s, window_s, scenario.n_bins > 1)
     days = _replayed(recorded, held_out_only)
     origin = zone_index(scenario, recorded.origin, "origin").astype(np.int32)
     dest = zone_index(scenario, recorded.dest, "dest").astype(np.int32)
     episodes, described = [], []
     for ep_days in episode_days(days, k):
-        rows, position = _episode_rows(recorded, ep_days)
+        rows, position = _episode_rows(recorded, ep_days, horizon_s)
         time = (position * window_s + recorded.second[rows]).astype(np.int32)
         episodes.append(Arrivals(time=time, origin=origin[rows], dest=dest[rows]))
         described.append({"days": [d.isoformat() for d in ep_days], "trips": len(rows)})
@@ -125,15 +146,15 @@ def replay_episodes(recorded: RecordedTrips | None, scenario: Scenario, horizon_
 
 
 def recorded_trip_times(recorded: RecordedTrips | None, horizon_s: int, window_s: int | None = None,
-                        held_out_only: bool = True) -> list[np.ndarray]:
+                        held_out_only: bool = True, binned: bool = False) -> list[np.ndarray]:
     """Each episode's recorded trip times (int64 seconds), aligned with :func:`replay_episodes`' passengers.
 
     Not consumed by the simulator yet (it serves every passenger in t_ij): provided for the
     option of serving passengers in their recorded trip time instead.
     """
     recorded, window_s = _check(recorded, window_s)
-    k = windows_per_episode(horizon_s, window_s)
-    return [recorded.trip_time_s[_episode_rows(recorded, ep)[0]]
+    k = windows_per_episode(horizon_s, window_s, binned)
+    return [recorded.trip_time_s[_episode_rows(recorded, ep, horizon_s)[0]]
             for ep in episode_days(_replayed(recorded, held_out_only), k)]
 
 

@@ -7,6 +7,16 @@ second from i to j, lambda_ii = 0), the deterministic travel times
 distances ``dist[i, j]`` = d_ij (miles), the speed used to turn one into the
 other, and the fleet size ``fleet`` = m.
 
+Time bins (:mod:`common.demand_model`, schema version 2). A scenario may carry the
+model's time-of-day bins: ``bins`` ([start, end) seconds after midnight, contiguous)
+and ``bin_lam[b]`` = lambda_ij(b), constant within bin b. Episode time 0 is the
+first bin's start, so bin b begins at step ``bin_offsets_s[b]``, and an episode
+may last at most ``span_s`` (the first bin's start to the last bin's end):
+:meth:`Scenario.check_horizon` says so in one line. ``lam`` is then the bins'
+length-weighted mean (the model's ``rate``), what a reader of one matrix gets.
+With one bin (``bins`` empty or one window, ``bin_lam`` None) ``lam`` is the
+rate and, as the paper assumes, it holds over any horizon: nothing changes.
+
 The simulator has no demand of its own: a scenario comes from a demand-model
 directory (:func:`load_model_dir`, through the contract in
 :mod:`common.demand_model`) or from arrays a caller builds (tests). 
@@ -20,14 +30,31 @@ the ``m % n`` remaining ones go, one each, to the first zones in matrix order
 
 from __future__ import annotations
 
+import re
+
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from common import demand_model
-from common.demand_model import DemandModel
+from common.demand_model import DemandModel, clock
 from common.errors import UserError
+
+
+def bins_text(bins: tuple[tuple[int, int], ...]) -> str:
+    """Bins as one short phrase (e.g. "16 bins 06:00:00-22:00:00"; "one bin" when unstated)."""
+    if not bins:
+        return "one bin"
+    return f"{len(bins)} bin{'s' if len(bins) > 1 else ''} {clock(bins[0][0])}-{clock(bins[-1][1])}"
+
+
+def check_horizon(horizon_s: int, span_s: int | None, bins: tuple[tuple[int, int], ...]) -> int:
+    """``horizon_s``, or a one-line UserError naming it, the span and the bins where it runs past them."""
+    if span_s is not None and horizon_s > span_s:
+        raise UserError(f"sim.horizon_s = {horizon_s} s is longer than the {span_s} s span of the demand model's "
+                        f"{bins_text(bins)}: an episode must end within its bins (set sim.horizon_s <= {span_s})")
+    return int(horizon_s)
 
 
 @dataclass(frozen=True, eq=False)
@@ -44,13 +71,60 @@ class Scenario:
     source: str = "paper-like"
     lat: np.ndarray | None = field(default=None, repr=False)
     lon: np.ndarray | None = field(default=None, repr=False)
+    bins: tuple[tuple[int, int], ...] = ()  # [start, end) seconds after midnight; () = one bin of unstated time
+    bin_lam: np.ndarray | None = field(default=None, repr=False)  # (B, n, n) lambda_ij(b), B >= 2; None: one bin
 
     def __post_init__(self) -> None:
-        for name in ("lam", "tt", "dist"):
+        for name in ("lam", "tt", "dist", "bin_lam"):
             arr = getattr(self, name)
-            arr.setflags(write=False)
+            if arr is not None:
+                arr.setflags(write=False)
         if self.fleet < 0:
             raise UserError(f"fleet size must be >= 0, got {self.fleet}")
+        shape = (len(self.bins), self.n, self.n)
+        if self.bin_lam is not None and (len(self.bins) < 2 or self.bin_lam.shape != shape):
+            raise ValueError(f"bin_lam has shape {self.bin_lam.shape}, expected {shape} for two or more bins")
+        if self.bin_lam is None and len(self.bins) > 1:
+            raise ValueError(f"{len(self.bins)} bins but no rate matrix per bin (bin_lam)")
+
+    # ------------------------------------------------------------------ time bins
+    @property
+    def n_bins(self) -> int:
+        return 1 if self.bin_lam is None else len(self.bins)
+
+    @property
+    def rates(self) -> np.ndarray:
+        """(B, n, n): lambda_ij(b) per bin (one bin: ``lam[None]``)."""
+        return self.lam[None] if self.bin_lam is None else self.bin_lam
+
+    @property
+    def bin_offsets_s(self) -> np.ndarray:
+        """(B,) int64: the step at which each bin starts (0 for the first)."""
+        if self.bin_lam is None:
+            return np.zeros(1, dtype=np.int64)
+        return np.array([a - self.bins[0][0] for a, _ in self.bins], dtype=np.int64)
+
+    @property
+    def span_s(self) -> int | None:
+        """Steps from the first bin's start to the last bin's end; None with one bin (any horizon)."""
+        return None if self.bin_lam is None else int(self.bins[-1][1] - self.bins[0][0])
+
+    @property
+    def day_start_s(self) -> int | None:
+        """Seconds after midnight of episode step 0 (the first bin's start); None when unstated."""
+        return int(self.bins[0][0]) if self.bins else None
+
+    def bins_text(self) -> str:
+        """The bins as one short phrase, for messages and reports (e.g. "16 bins 06:00:00-22:00:00")."""
+        return bins_text(self.bins)
+
+    def check_horizon(self, horizon_s: int) -> int:
+        """``horizon_s``, or a one-line UserError where it runs past the span of a multi-bin model."""
+        return check_horizon(horizon_s, self.span_s, self.bins)
+
+    def bin_of_step(self, t: np.ndarray) -> np.ndarray:
+        """The bin index of each episode step in ``t``."""
+        return np.searchsorted(self.bin_offsets_s, np.asarray(t), side="right") - 1
 
     @property
     def n(self) -> int:
@@ -58,7 +132,7 @@ class Scenario:
 
     @property
     def total_rate(self) -> float:
-        """Sum of lambda_ij: passengers per second over the whole network."""
+        """Sum of lambda_ij: passengers per second over the whole network (with bins: the mean rate's)."""
         return float(self.lam.sum())
 
     @property
@@ -67,7 +141,13 @@ class Scenario:
         return int(self.tt.max())
 
     def expected_arrivals(self, horizon_s: int) -> float:
-        return self.total_rate * horizon_s
+        """Mean passengers in ``horizon_s`` steps (with bins: each bin's rate over its part of them)."""
+        if self.bin_lam is None:
+            return self.total_rate * horizon_s
+        starts = self.bin_offsets_s
+        ends = np.append(starts[1:], self.span_s)
+        steps = np.clip(np.minimum(ends, horizon_s) - starts, 0, None)
+        return float((self.bin_lam.sum(axis=(1, 2)) * steps).sum())
 
     def with_fleet(self, fleet: int) -> Scenario:
         return replace(self, fleet=int(fleet))
@@ -80,8 +160,12 @@ class Scenario:
         return v0
 
     def neighbor_count(self, k: int | str) -> int:
-        """k of Neighbor(i) as a number: ``"all"`` is every other zone, n - 1."""
-        return self.n - 1 if k == "all" else int(k)
+        """k of Neighbor(i) as a number: ``"all"`` is every other zone, n - 1; ``"min(K, n-1)"`` caps K there."""
+        if k == "all":
+            return self.n - 1
+        if isinstance(k, str) and (m := re.fullmatch(r"min\(\s*(\d+)\s*,\s*n\s*-\s*1\s*\)", k)):
+            return min(int(m[1]), self.n - 1)
+        return int(k)
 
     def neighbors(self, k: int | str) -> np.ndarray:
         """Neighbor(i): the k zones nearest to i by travel time, nearest first (``"all"``: k = n - 1).
@@ -106,7 +190,7 @@ class Scenario:
         return cls(
             zone_ids=model.zone_ids, names=model.names, lam=model.rate, tt=model.travel_time,
             dist=model.distance, speed_mph=model.speed_mph, fleet=int(fleet), source=source or "model",
-            lat=model.lat, lon=model.lon,
+            lat=model.lat, lon=model.lon, bins=tuple(model.bins), bin_lam=model.bin_rates,
         )
 
     def to_model(self, info: dict | None = None) -> DemandModel:
@@ -117,7 +201,7 @@ class Scenario:
             lat=self.lat if self.lat is not None else zeros, lon=self.lon if self.lon is not None else zeros,
             pickups=np.rint(self.lam.sum(axis=1) * 3600.0).astype(np.int64), rate=self.lam,
             distance=self.dist, travel_time=self.tt, speed_mph=self.speed_mph,
-            info={"source": self.source, **(info or {})},
+            info={"source": self.source, **(info or {})}, bins=self.bins, bin_rates=self.bin_lam,
         )
 
 

@@ -16,18 +16,23 @@ from common.params import NonNegFloat, PosFloat, PosInt, Section
 Ratio = Annotated[float, Field(gt=0, le=1)]
 # A fleet size: vehicles, or "<f>x", f times the fluid bound of the demand model (sim/fleets.py).
 Fleet = Annotated[int, Field(ge=1)] | Annotated[str, Field(pattern=r"^\d+(\.\d+)?x$")]
+# sim.neighbors' capped form, "min(K, n-1)" (sim.scenario.Scenario.neighbor_count reads it).
+NEIGHBORS_CAPPED = r"^min\(\s*[1-9]\d*\s*,\s*n\s*-\s*1\s*\)$"
 
 
 # ---------------------------------------------------------------------------- sim
 class SimParams(Section):
     horizon_s: PosInt = 36_000                  # T, steps (seconds) per episode
     rebalance_interval: PosInt = 100            # Delta, seconds between decisions
-    # k of Neighbor(i), nearest by travel time; "all": every other zone (k = n - 1), as the authors'
-    # final configurations (k = 30, capped at the network's size).
-    neighbors: Annotated[int, Field(ge=1)] | Literal["all"] = "all"
+    # k of Neighbor(i), nearest by travel time: a number; "all", every other zone (k = n - 1); or
+    # "min(K, n-1)", K capped at the network's size, the authors' final configurations with K = 30
+    # (all other zones of the paper's 20, 30 of the whole network's 64).
+    neighbors: Annotated[int, Field(ge=1)] | Literal["all"] | Annotated[str, Field(pattern=NEIGHBORS_CAPPED)] \
+        = "min(30, n-1)"
     # dpr of the RL action: the share of a node's idle vehicles one action sends; one number for every
     # fleet, or one per fleet size (the paper calls it tunable and gives no value; see sim/env.py).
-    dispatch_ratio: Ratio | dict[Fleet, Ratio] = 0.5
+    # A mapping's "default" entry serves every fleet it does not list (e.g. a relative "1.25x").
+    dispatch_ratio: Ratio | dict[Fleet | Literal["default"], Ratio] = 0.5
     obs_due_intervals: Annotated[int, Field(ge=1, le=50)] = 3  # K, look-ahead of the observation
     # BackPressure's readings (sim/policies/backpressure.py; defaults: the closest to the paper's Tables 1-2)
     backpressure_scale_miles: PosFloat = 0.25   # beta (miles) of the score function f
@@ -44,20 +49,34 @@ class SimParams(Section):
     # unserved (sim/core.py). None: passengers wait for ever, the paper's model.
     patience_s: PosFloat | None = None
 
+    @field_validator("dispatch_ratio", mode="before")
+    @classmethod
+    def _keys_of_one_kind(cls, v: object) -> object:
+        # DVC sorts a params mapping's keys when it writes dvc.lock: a number beside a text key
+        # ("1.25x", "default") makes it fail after the stage has run, so such a mapping is refused here.
+        if isinstance(v, dict) and len({isinstance(k, str) for k in v}) > 1:
+            raise ValueError("mixes number and text keys, which DVC cannot sort when it writes dvc.lock; "
+                             'quote every key ("1000", "1.25x", "default")')
+        if isinstance(v, dict):  # a quoted number of vehicles is that number
+            return {int(k) if isinstance(k, str) and k.isdigit() else k: r for k, r in v.items()}
+        return v
+
     def dispatch_ratio_for(self, fleet: int, spec: int | str | None = None) -> float:
         """dpr for a fleet of ``fleet`` vehicles, given as ``spec`` (e.g. "1.25x"; default: the number).
 
         A mapping is looked up by the size as written in ``eval.fleets``, then by the number of
-        vehicles; a fleet missing from it is a UserError.
+        vehicles, then its ``default``; a fleet missing from all three is a UserError.
         """
         if isinstance(self.dispatch_ratio, dict):
             if spec is not None and spec in self.dispatch_ratio:
                 return float(self.dispatch_ratio[spec])
+            if fleet not in self.dispatch_ratio and "default" in self.dispatch_ratio:
+                return float(self.dispatch_ratio["default"])
             if fleet not in self.dispatch_ratio:
                 from common.errors import UserError
 
                 raise UserError(f"sim.dispatch_ratio: no ratio for fleet {fleet}; expected one of "
-                                f"{sorted(self.dispatch_ratio)} or a single number")
+                                f"{sorted(map(str, self.dispatch_ratio))} or a single number")
             return float(self.dispatch_ratio[fleet])
         return float(self.dispatch_ratio)
 
@@ -116,7 +135,7 @@ class RayParams(Section):
 # ---------------------------------------------------------------------------- ppo
 class SweepParams(Section):
     alphas: list[NonNegFloat] = [0.01, 0.1, 1.0, 10.0, 100.0, 1000.0]
-    fleet: PosInt = 1000
+    fleet: Fleet | None = None         # None: the first of eval.fleets (vehicles, or e.g. "1.25x")
     iterations: PosInt | None = None   # None: the profile's
     # Training seeds per alpha: one by default (the sweep's six policies already take about half of
     # the 30-minute budget); the train stage's policies get ``ppo.seeds``.

@@ -1,7 +1,8 @@
 """Stage ``sweep``: the paper's alpha trade-off (Table 1's PPO rows and Figure 4).
 
 Trains ``ppo.sweep.seeds`` PPO policies per alpha in ``ppo.sweep.alphas`` at fleet
-``ppo.sweep.fleet`` (training seeds ``seed``, ``seed + 1``, ...; Ray tasks, ``ray.workers`` at a
+``ppo.sweep.fleet`` (by default the first of ``eval.fleets``, so a relative fleet such as
+``"1.25x"`` on the whole network is swept too; training seeds ``seed``, ``seed + 1``, ...; Ray tasks, ``ray.workers`` at a
 time; the ``ppo`` profile with ``ppo.sweep.iterations``), into
 ``models/sweep/alpha_<a>/fleet_<m>/seed_<s>/``, then evaluates each beside MaxWeight
 on the test episodes of the ``eval`` section (the same passengers as the
@@ -40,7 +41,7 @@ def alpha_dir(alpha: float) -> Path:
 
 
 def main() -> None:
-    from sim import fanout
+    from sim import fanout, fleets
     from sim.evaluate import BASELINE, evaluate, metrics, policy_factories
     from sim.policies import PolicyConfig
     from sim.policies.ppo import PPO, run_dir
@@ -53,8 +54,10 @@ def main() -> None:
     prepare_outputs(OUT, SUMMARY)
     t0 = time.perf_counter()
     seeds = training_seeds(params.seed, sw.seeds)
-    jobs = [{"params_file": "params.yaml", "model_dir": str(MODEL_DIR), "fleet": sw.fleet, "alpha": a,
-             "seed": s, "out": str(run_dir(alpha_dir(a), sw.fleet, s)), "iterations": sw.iterations}
+    spec = params.sweep_fleet
+    fleet = fleets.resolve([spec], load_model_dir(MODEL_DIR), params.sim.horizon_s)[spec]
+    jobs = [{"params_file": "params.yaml", "model_dir": str(MODEL_DIR), "fleet": fleet, "fleet_spec": spec,
+             "alpha": a, "seed": s, "out": str(run_dir(alpha_dir(a), fleet, s)), "iterations": sw.iterations}
             for a in sw.alphas for s in seeds]
     fan = dict(workers=params.ray.workers, address=params.ray.address)
     with fanout.session(**fan):
@@ -69,14 +72,15 @@ def main() -> None:
                 s: (lambda sc, _a=a, _s=s: PPO.load(run_dir(alpha_dir(_a), sc.fleet, _s) / "policy.pt", sc))
                 for s in seeds}
         ev = params.eval
-        runs = evaluate(scenario, [sw.fleet], factories, ev.episodes, ev.seed, params.sim.horizon_s,
+        runs = evaluate(scenario, [fleet], factories, ev.episodes, ev.seed, params.sim.horizon_s,
                         params.sim.rebalance_interval, due_intervals=params.sim.obs_due_intervals,
                         log=lambda m: print(m, file=sys.stderr), patience_s=params.sim.patience_s, **fan)
     settings = {"episodes": ev.episodes, "seed": ev.seed, "profile": params.ppo.profile,
                 "iterations": sw.iterations, "alphas": sw.alphas, "training_seeds": seeds}
-    fleet_metrics = metrics(runs, settings)["fleets"][str(sw.fleet)]
+    fleet_metrics = metrics(runs, settings)["fleets"][str(fleet)]
     out = {
-        "fleet": sw.fleet,
+        "fleet": fleet,
+        **({"fleet_spec": spec} if spec != fleet else {}),
         "alphas": {f"{a:g}": fleet_metrics[f"PPO({a:g})"] for a in sw.alphas},
         "baseline": fleet_metrics[BASELINE],
         "settings": settings,

@@ -9,7 +9,9 @@ Algorithm (Schulman et al. 2017, as the paper's Algorithm 1), with the usual
 details that make it work:
 
 * rollouts of whole episodes: each iteration runs ``episodes_per_iteration``
-  fresh 10-hour episodes in the batched vector env (360 decisions each), with
+  fresh episodes of ``sim.horizon_s`` in the batched vector env (10 hours: 360
+  decisions each; a day of time bins, e.g. 16 hours: 576, the observation then
+  carrying the time of day, :class:`sim.env.Encoding`), with
   seeds derived from ``seed`` and the iteration number, so a run resumed from a
   checkpoint continues exactly as if it had not stopped;
 * generalised advantage estimation (gamma, lambda) with the value of the final
@@ -195,7 +197,7 @@ def _validation(scenario, spec: EnvSpec, episodes: int, seed: int):
     from sim.arrivals import episode_seed_sequence, sample_episode
 
     # With the training's patience: checkpoints are chosen on the riders the policy is trained for.
-    return [sample_episode(scenario.lam, spec.horizon_s, episode_seed_sequence(seed, e), spec.patience_s)
+    return [sample_episode(scenario, spec.horizon_s, episode_seed_sequence(seed, e), spec.patience_s)
             for e in range(episodes)]
 
 
@@ -224,17 +226,31 @@ def _run_policy(scenario, policy, arrivals, spec: EnvSpec) -> dict:
 
 
 def scenario_digest(scenario) -> str:
-    """Fingerprint of the demand and network a policy is trained on (lambda_ij, t_ij, d_ij)."""
+    """Fingerprint of the demand and network a policy is trained on (lambda_ij, t_ij, d_ij; with time
+    bins also each bin's lambda_ij(b) and the bins: a one-bin model keeps the digest it always had)."""
     h = hashlib.sha256()
     for a in (scenario.lam, scenario.tt, scenario.dist):
         h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
+    if scenario.n_bins > 1:
+        h.update(np.ascontiguousarray(scenario.bin_lam, dtype=np.float64).tobytes())
+        h.update(np.array(scenario.bins, dtype=np.int64).tobytes())
     return h.hexdigest()[:16]
 
 
 def run_settings(scenario, spec: EnvSpec, config: PPOConfig, seed: int) -> tuple[dict, str]:
-    """Everything that determines a training run, and its digest (checkpoints resume only on a match)."""
+    """Everything that determines a training run, and its digest (checkpoints resume only on a match).
+
+    With time bins the settings also record the bins and the observation size the policy is
+    trained on (:mod:`sim.policies.ppo` refuses a model whose observation differs); a one-bin model
+    records neither, so its settings, digest and ``config.json`` keep their bytes.
+    """
     settings = {"config": dataclasses.asdict(config), "spec": spec.kwargs(), "seed": seed, "fleet": scenario.fleet,
                 "zones": list(scenario.zone_ids), "scenario": scenario_digest(scenario)}
+    if scenario.n_bins > 1:
+        from sim.env import TIME_FEATURES
+
+        settings["bins"] = [[int(a), int(b)] for a, b in scenario.bins]
+        settings["obs_dim"] = scenario.n * (3 + spec.obs_due_intervals) + TIME_FEATURES
     return settings, hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -475,9 +491,10 @@ def _job_setup(job: dict):
     config = resolve_config(params.ppo, job.get("iterations"))
     scenario = load_model_dir(job["model_dir"], fleet=job["fleet"])
     spec = spec_from_params(params, job["fleet"], job["alpha"], job.get("fleet_spec"))
+    scenario.check_horizon(spec.horizon_s)  # a horizon beyond a multi-bin model's span fails here
     # Builds the observation, action and neighbour tables: a k beyond this model's zones fails here.
     Encoding(scenario, spec.alpha, spec.neighbors, spec.dispatch_ratio, spec.obs_due_intervals,
-             spec.rebalance_interval, spec.evmt_unit, spec.queue_weights)
+             spec.rebalance_interval, spec.evmt_unit, spec.queue_weights, horizon_s=spec.horizon_s)
     return params, config, scenario, spec
 
 
@@ -555,7 +572,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--alpha", type=float, default=None, help="default: the top-level alpha")
     args = ap.parse_args(argv)
     params = params_mod.load(args.params)
-    sizes = fleets_mod.resolve(list(args.fleets or params.eval.fleets), load_model_dir(args.model_dir))
+    sizes = fleets_mod.resolve(list(args.fleets or params.eval.fleets), load_model_dir(args.model_dir),
+                               params.sim.horizon_s)
     alpha = params.alpha if args.alpha is None else args.alpha
     jobs = [{"params_file": args.params, "model_dir": str(args.model_dir), "fleet": m, "fleet_spec": spec,
              "alpha": alpha, "seed": seed, "out": str(run_dir(args.out, m, seed)),

@@ -101,3 +101,27 @@ def random_policy(seed: int):
         return y
 
     return decide
+
+
+def with_bins(scenario: Scenario, bins: tuple[tuple[int, int], ...], bin_lam: np.ndarray) -> Scenario:
+    """``scenario`` with time bins: ``bin_lam[b]`` in bin b ([start, end) seconds after midnight), ``lam``
+    their length-weighted mean as the demand-model contract has it (one bin: ``bin_lam[0]`` alone)."""
+    from dataclasses import replace
+
+    from common.demand_model import mean_rate
+
+    bin_lam = np.asarray(bin_lam, dtype=np.float64)
+    if len(bins) < 2:
+        return replace(scenario, lam=bin_lam[0], bins=tuple(bins), bin_lam=None)
+    return replace(scenario, lam=mean_rate(bins, bin_lam), bins=tuple(bins), bin_lam=bin_lam)
+
+
+def hourly_day(scenario: Scenario, start_h: int = 6, end_h: int = 22) -> Scenario:
+    """``scenario`` over a day of hourly bins from ``start_h`` to ``end_h`` (a test fixture, not the pipeline's
+    profile): its rates times a two-peak weekday shape (8-9 AM and 6 PM) of mean 1, so the day's mean
+    rate is ``scenario.lam``."""
+    hours = np.arange(start_h, end_h) + 0.5
+    shape = 0.6 + 0.8 * np.exp(-(((hours - 8.5) / 1.5) ** 2)) + 0.7 * np.exp(-(((hours - 18.0) / 1.5) ** 2))
+    shape /= shape.mean()
+    bins = tuple((3600 * h, 3600 * (h + 1)) for h in range(start_h, end_h))
+    return with_bins(scenario, bins, shape[:, None, None] * scenario.lam[None])

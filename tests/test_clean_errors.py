@@ -106,7 +106,7 @@ def test_rules_that_empty_clean_only_together_are_named_by_their_failures(tmp_pa
 
 @pytest.mark.parametrize("rows, p, step, names", [
     ([trip(tpep_pickup_datetime=D(2019, 12, 2, 10, 0), tpep_dropoff_datetime=D(2019, 12, 2, 10, 15))], P,
-     "window", "clean.window ['08:00', '09:00']"),
+     "window", "no pickup time of day in the span ['08:00', '09:00'] of demand.bins"),
     ([trip(PULocationID=132)], P, "manhattan", "borough 'Manhattan' (param borough"),
     ([trip()], CleanParams(holiday_cutoff="2019-12-01"), "before_holiday", "clean.holiday_cutoff 2019-12-01"),
     ([trip()], CleanParams(weekdays=[5, 6]), "weekdays", "clean.weekdays [5, 6]"),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as dt
 import json
 
@@ -9,9 +10,9 @@ import numpy as np
 import polars as pl
 import pytest
 
-import dataclasses
-
 from common import demand_model
+from common.demand_model import DemandModel
+from common.errors import UserError
 from common.io import read_matrix_csv
 from pipeline.demand import build
 from pipeline.geo import haversine_miles
@@ -92,3 +93,58 @@ def test_written_model_round_trips(tmp_path):
     assert back.zone_ids == (48, 100, 236) and back.names == ("b", "a", "c")
     np.testing.assert_array_equal(back.travel_time, m.travel_time)
     assert info["schema_version"] == demand_model.SCHEMA_VERSION
+
+
+def _binned_model(n_bins: int) -> DemandModel:
+    """A 3-zone model with ``n_bins`` hourly bins from 06:00 (rates differ per bin)."""
+    base = (np.ones((3, 3)) - np.eye(3)) / 100.0
+    bins = tuple((6 * 3600 + k * 3600, 7 * 3600 + k * 3600) for k in range(n_bins))
+    bin_rates = np.stack([base * (k + 1) for k in range(n_bins)]) if n_bins > 1 else None
+    rate = demand_model.mean_rate(bins, bin_rates) if n_bins > 1 else base
+    d = (np.ones((3, 3)) - np.eye(3)) * 1.5
+    return DemandModel(zone_ids=(1, 2, 3), names=("a", "b", "c"), lat=np.zeros(3), lon=np.zeros(3),
+                       pickups=np.ones(3, dtype=np.int64), rate=rate, distance=d,
+                       travel_time=np.rint(d * 360).astype(np.int64), speed_mph=10.0, bins=bins, bin_rates=bin_rates)
+
+
+def test_time_bins_round_trip(tmp_path):
+    model = _binned_model(3)
+    demand_model.write(model, tmp_path / "m")
+    meta = json.loads((tmp_path / "m" / demand_model.MODEL_FILE).read_text())
+    assert meta["bins"] == [{"start": "06:00:00", "end": "07:00:00", "file": "arrival_rate_per_s_bin00.csv"},
+                            {"start": "07:00:00", "end": "08:00:00", "file": "arrival_rate_per_s_bin01.csv"},
+                            {"start": "08:00:00", "end": "09:00:00", "file": "arrival_rate_per_s_bin02.csv"}]
+    back = demand_model.read(tmp_path / "m")
+    assert back.bins == model.bins and back.n_bins == 3 and back.span_s == 3 * 3600
+    np.testing.assert_array_equal(back.rates, model.bin_rates)
+    np.testing.assert_array_equal(back.bin_offsets_s, [0, 3600, 7200])
+    # hand-computed: equal lengths, rates 1x, 2x, 3x the base: the mean is 2x the base
+    np.testing.assert_allclose(back.rate, model.bin_rates[1], rtol=1e-15)
+    # a one-bin model written over it leaves no bin matrix behind
+    demand_model.write(_binned_model(1), tmp_path / "m")
+    assert not list((tmp_path / "m").glob("arrival_rate_per_s_bin*"))
+    one = demand_model.read(tmp_path / "m")
+    assert one.bins == ((6 * 3600, 7 * 3600),) and one.span_s is None and one.rates.shape == (1, 3, 3)
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda m: dataclasses.replace(m, bins=((0, 10), (20, 30), (30, 40))), "bin 1 starts at 00:00:20, not where bin 0 ends"),
+    (lambda m: dataclasses.replace(m, bin_rates=m.bin_rates[:2]), r"bin_rates has shape \(2, 3, 3\)"),
+    (lambda m: dataclasses.replace(m, rate=m.rate * 2), "length-weighted mean rate"),
+    (lambda m: dataclasses.replace(m, bin_rates=None), "no rate matrix per bin"),
+])
+def test_time_bins_are_validated(change, message):
+    with pytest.raises(UserError, match=message):
+        change(_binned_model(3)).validate()
+
+
+def test_bins_entry_is_read_with_one_line_errors(tmp_path):
+    demand_model.write(_binned_model(2), tmp_path / "m")
+    path = tmp_path / "m" / demand_model.MODEL_FILE
+    meta = json.loads(path.read_text())
+    for bad, message in ((dict(meta, bins=[{"start": "25:00", "end": "26:00"}]), r"bins'\[0\].start: expected a time of day"),
+                         (dict(meta, bins=[{**meta["bins"][0], "file": "x.csv"}, meta["bins"][1]]), r"\[0\].file must be"),
+                         ({k: v for k, v in meta.items() if k != "bins"}, "'bins' must be a list")):
+        path.write_text(json.dumps(bad))
+        with pytest.raises(UserError, match=message):
+            demand_model.read(tmp_path / "m")

@@ -121,7 +121,7 @@ BAD_PARAMS = [
     ("unquoted invalid date", text_edit(r"^(\s*holiday_cutoff:).*$", r"\1 2019-02-30"), "clean.holiday_cutoff"),
     ("duplicate key", text_edit(r"^alpha: 10.0$", "alpha: 10.0\nalpha: 5.0"), "alpha"),
     ("neighbours beyond the zones", setting("sim.neighbors", 25), "sim.neighbors"),
-    ("window of seconds, under a minute", setting("clean.window", ["08:00:00", "08:00:30"]), "clean.window"),
+    ("bin of seconds, under a minute", setting("demand.bins", [["08:00:00", "08:00:30"]]), "demand.bins"),
     ("wrong type", setting("model.speed_mph", "fast"), "model.speed_mph"),
     ("unknown reading", setting("reward.evmt_unit", "furlongs"), "reward.evmt_unit"),
     ("unknown policy", setting("eval.policies", ["PPOO", "MaxWeight"]), "PPOO"),

@@ -39,7 +39,7 @@ def _raw():
 def test_params_take_relative_sizes_and_reject_malformed_ones(tmp_path):
     raw = _raw()
     raw["eval"]["fleets"] = ["1.25x", 600]
-    raw["sim"]["dispatch_ratio"] = {"1.25x": 0.5, 600: 1.0, 1000: 0.5}
+    raw["sim"]["dispatch_ratio"] = {"1.25x": 0.5, "600": 1.0, "1000": 0.5}  # one kind of key: DVC sorts them
     p = config.validate(raw)
     assert p.eval.fleets == ["1.25x", 600]
     assert p.sim.dispatch_ratio_for(663, "1.25x") == 0.5 and p.sim.dispatch_ratio_for(600, 600) == 1.0

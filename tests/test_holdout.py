@@ -174,7 +174,7 @@ def test_the_fit_stage_writes_holdout_json_with_its_other_outputs(tmp_path, monk
     fit.main()
     out = tmp_path / "results/fit"
     assert sorted(p.name for p in out.iterdir()) == [
-        "daily_means.csv", "holdout.json", "qq.csv", "selected_zones.json", "zones.csv"]
+        "bins.csv", "daily_means.csv", "holdout.json", "qq.csv", "selected_zones.json", "zones.csv"]
     doc = json.loads((out / "holdout.json").read_text())
     assert doc["overall"]["days_fit"] == 10 and len(doc["zones"]) == 22
     # The other outputs are fit_zones' own, unchanged by the validation.

@@ -45,8 +45,9 @@ def test_repository_params_are_valid():
         ("model.speed_mph", -3.0, "'model.speed_mph'"),
         ("model.distance", "euclid", "'model.distance'"),
         ("clean.trip_time_s", [7200, 60], "'clean.trip_time_s'.*low <= high"),
-        ("clean.window", ["9:00", "08:00"], "'clean.window'"),
-        ("clean.window", ["08:00:00", "08:00:30"], "'clean.window'.*30 s long; it must be at least one minute"),
+        ("clean.window", ["08:00", "09:00"], "unknown key 'clean.window'"),  # moved to demand.bins
+        ("demand.bins", [["09:00", "08:00"]], "'demand.bins'.*bin 0 09:00-08:00 ends before it starts"),
+        ("demand.bins", [["08:00:00", "08:00:30"]], "'demand.bins'.*30 s long; each bin must end at least one minute"),
         ("clean.holiday_cutoff", "22 Dec", "'clean.holiday_cutoff'.*YYYY-MM-DD"),
         ("data.month", 13, "'data.month'"),
         ("data.urls.trips", "ftp://x/{year}", "'data.urls.trips'.*http"),
@@ -107,8 +108,8 @@ def test_matrix_csv_round_trip(tmp_path):
     "old, new, message",
     [
         ("seed: 0 ", "seed: 1\nseed: 0 ", r"line 4, column 1: not valid YAML: duplicate key 'seed'"),
-        ('  window: ["08:00", "09:00"]', '  window: ["08:00", "09:00"]\n  window: ["07:00", "09:00"]',
-         "duplicate key 'window'"),
+        ('  bins: [["08:00", "09:00"]]', '  bins: [["08:00", "09:00"]]\n  bins: [["07:00", "09:00"]]',
+         "duplicate key 'bins'"),
         ('holiday_cutoff: "2019-12-22"', "holiday_cutoff: 2019-02-30", r"'clean.holiday_cutoff'.*YYYY-MM-DD"),
         ("seed: 0 ", "seed: [1, 2 ", r"line \d+, column \d+: not valid YAML"),
     ],

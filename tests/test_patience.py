@@ -131,8 +131,8 @@ def test_invariant_checks_see_abandonment():
     with pytest.raises(InvariantError, match="not conserved"):
         sim.check_invariants(0)
     left[i] += 1
-    j = int(np.flatnonzero(sim.st.ab[0, GONE] == 2)[0])
-    sim.st.ab[0, GONE, j] = 1  # one who left, flagged as matched
+    j = int(np.flatnonzero(sim.st.ab[0, GONE] < 0)[0])
+    sim.st.ab[0, GONE, j] *= -1  # one who left, flagged as matched at the same step
     with pytest.raises(InvariantError, match="flags"):
         sim.check_invariants(0)
 

@@ -43,7 +43,7 @@ DATA_OUTPUTS = [
     "data/clean/trips.parquet", "results/clean/funnel.json", "results/clean/daily_counts.csv",
     "data/zones/zones.csv", "results/zones/summary.json", "results/zones/shapes.geojson",
     "results/fit/zones.csv", "results/fit/daily_means.csv", "results/fit/qq.csv", "results/fit/selected_zones.json",
-    "results/fit/holdout.json",
+    "results/fit/holdout.json", "results/fit/bins.csv",
     "data/model/arrival_rate_per_s.csv", "data/model/mean_interarrival_s.csv", "data/model/mean_trip_time_s.csv",
     "data/model/distance_miles.csv", "data/model/travel_time_s.csv", "data/model/zones.csv", "data/model/model.json",
     "reports/fits.html",
@@ -265,3 +265,24 @@ def test_replay_of_the_recorded_trips_reruns_only_the_evaluation(full):
         assert sorted(ranks["poisson"]) == sorted(ranks["replay"]) == sorted(met["fleets"][fleet])
     html = (full / "reports/results.html").read_text()
     assert "Recorded trips against the Poisson model" in html and "these recorded trips are synthetic" in html
+
+
+def test_hourly_bins_run_through_the_data_half(tmp_path_factory):
+    """demand.bins hourly from 06:00 to 22:00: clean keeps the span, fit tests every zone and bin,
+    demand writes one rate matrix per bin and their mean, and the fits report shows the day."""
+    from common import demand_model
+
+    root = make_workspace(tmp_path_factory.mktemp("hourly"), {**SMALL, "demand.bins": "06:00..22:00/60m"})
+    dvc("repro", "report_fits", cwd=root)
+    funnel = json.loads((root / "results/clean/funnel.json").read_text())
+    assert funnel["window"] == ["06:00", "22:00"] and len(funnel["bins"]) == 16
+    bins = pl.read_csv(root / "results/fit/bins.csv")
+    assert bins.height == 64 * 16 and bins["start"].unique().len() == 16
+    model = demand_model.read(root / "data/model")
+    assert model.n_bins == 16 and model.span_s == 16 * 3600 and model.bins[0] == (6 * 3600, 7 * 3600)
+    np.testing.assert_allclose(model.rate, demand_model.mean_rate(model.bins, model.bin_rates), rtol=1e-12)
+    assert len(model.info["expected_arrivals_per_bin"]) == 16
+    assert demand_model.read_recorded(root / "data/model").window_s == 16 * 3600
+    html = (root / "reports/fits.html").read_text()
+    assert "Time bins: the day's demand and per-bin fits" in html and "hour-of-day profile measured" in html
+    assert "up to date" in dvc("status", "report_fits", cwd=root).stdout

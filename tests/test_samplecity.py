@@ -24,6 +24,7 @@ import polars as pl
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+from scipy import stats
 
 from pipeline import geo
 from pipeline.samplecity import generate
@@ -273,6 +274,113 @@ def test_consistency_zone_236_has_long_gaps_on_20_december_only(city):
     x = np.concatenate([g for d, g in gaps.items() if d != dt.date(2019, 12, 20)])
     assert 0.9 < x.std() / x.mean() < 1.15  # exponential-like interarrivals (CV about 1)
     assert 0.05 < (x == 0).mean() < 0.25  # ties: one-second timestamps at ~15 pickups a minute
+
+
+# ------------------------------------------------------- the day outside 8-9 AM
+PROFILE_CSV = Path(__file__).resolve().parents[1] / "pipeline" / "samplecity" / "hourly_profile.csv"
+SHARES = [f"share_h{h:02d}" for h in range(24)]
+#: p-value below which a chi-square test fails: the draws are of a fixed seed, so a correct
+#: generator fails it with probability 0.1% over seeds, and never from one run to the next.
+CHI2_ALPHA = 1e-3
+#: Expected counts per chi-square cell at least this (Cochran's rule); adjacent hours are merged.
+CHI2_MIN_EXPECTED = 5.0
+
+
+def hourly_profile() -> pd.DataFrame:
+    return pd.read_csv(PROFILE_CSV, comment="#").set_index("LocationID")
+
+
+def outside_window_weekday_hours(trips: Path) -> pd.DataFrame:
+    """Out-of-window pickups of the month's weekdays (Christmas aside) from Manhattan: zone x hour counts.
+
+    Every row with a pickup outside 8-9 AM is of category C (window rows' dirt moves dates, never hours)."""
+    pickup = pl.col("tpep_pickup_datetime")
+    t = (pl.scan_parquet(trips)
+         .filter((pickup.dt.hour() != 8) & (pickup.dt.weekday() <= 5)
+                 & pickup.dt.date().is_between(dt.date(2019, 12, 1), dt.date(2019, 12, 31)) & (pickup.dt.date() != dt.date(2019, 12, 25))
+                 & pl.col("PULocationID").is_in(MANHATTAN))
+         .group_by("PULocationID", pickup.dt.hour().alias("hour")).len().collect().to_pandas())
+    return t.pivot(index="PULocationID", columns="hour", values="len").reindex(columns=range(24)).fillna(0)
+
+
+def merged_cells(observed: np.ndarray, expected: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Adjacent cells merged until each expects at least :data:`CHI2_MIN_EXPECTED` (by the
+    expectations only, so the test stays a chi-square test); a short last cell joins the one before."""
+    obs, exp, o, e = [], [], 0.0, 0.0
+    for oi, ei in zip(observed, expected):
+        o, e = o + oi, e + ei
+        if e >= CHI2_MIN_EXPECTED:
+            obs.append(o), exp.append(e)
+            o = e = 0.0
+    if e > 0:
+        obs[-1], exp[-1] = obs[-1] + o, exp[-1] + e
+    return np.array(obs), np.array(exp)
+
+
+def test_hourly_profile_covers_every_manhattan_zone_and_sums_to_one():
+    from pipeline.samplecity.measure_profile import MIN_TRIPS
+
+    p = hourly_profile()
+    assert sorted(p.index) == MANHATTAN and list(p.columns) == ["source", "trips", *SHARES]
+    shares = p[SHARES].to_numpy()
+    np.testing.assert_allclose(shares.sum(axis=1), 1.0, rtol=0, atol=1e-12)
+    assert (shares >= 0).all() and (p["share_h08"] > 0).all()  # the hour-8 share scales each zone's day
+    assert set(p["source"]) <= {"zone", "group", "borough"}
+    assert (p.loc[p["source"] == "zone", "trips"] >= MIN_TRIPS).all()
+    assert (p.loc[p["source"] != "zone", "trips"] < MIN_TRIPS).all()
+    # The zones of one fallback group share one profile: at most two (Yellow Zone, Boro Zone) and Manhattan's.
+    assert len(p.loc[p["source"] != "zone", SHARES].drop_duplicates()) <= 3
+    head = [line for line in PROFILE_CSV.read_text().splitlines() if line.startswith("#")]
+    assert any("yellow_tripdata_sample_2019-01.csv" in line for line in head)
+    assert any(f"at least {MIN_TRIPS} trips" in line for line in head)
+
+
+def test_consistency_outside_window_weekday_hours_follow_each_zones_profile(city):
+    """Per Manhattan zone, the hours of its weekday out-of-window pickups against the committed
+    profile (hours other than 8, renormalised): one chi-square over all zones, adjacent hours merged
+    to expected counts of 5.
+
+    Consistency check: the generator was built to this (it draws the hours from that profile)."""
+    got = outside_window_weekday_hours(city[0] / "trips.parquet")
+    p = hourly_profile().loc[got.index, SHARES].to_numpy()
+    p[:, 8] = 0.0
+    stat = df = 0.0
+    for observed, shares in zip(got.to_numpy(), p):
+        if observed.sum() < 2 * CHI2_MIN_EXPECTED:  # too few for two cells
+            continue
+        o, e = merged_cells(observed, observed.sum() * shares / shares.sum())
+        stat += ((o - e) ** 2 / e).sum()
+        df += len(o) - 1
+    assert got.to_numpy().sum() > 50_000 and df > 500
+    assert stats.chi2.sf(stat, df) > CHI2_ALPHA, (stat, df)
+
+
+def test_consistency_a_zones_day_is_its_morning_times_the_profile(city):
+    """Per zone of the paper's table, its share of the weekday out-of-window pickups against its
+    calibrated morning m_z times (1 - share[8]) / share[8] (the whole day the profile implies for
+    it, hour 8 aside): a chi-square over the zones, given their total.
+
+    Consistency check: the generator was built to this (each zone's day is scaled from its morning)."""
+    got = outside_window_weekday_hours(city[0] / "trips.parquet").sum(axis=1)
+    demand = paper_demand()
+    p = hourly_profile()
+    zones = sorted(demand)
+    day = np.array([demand[z] * (1 - p.loc[z, "share_h08"]) / p.loc[z, "share_h08"] for z in zones])
+    observed = got.reindex(zones).fillna(0).to_numpy()
+    expected = observed.sum() * day / day.sum()
+    assert expected.min() > 50
+    stat = ((observed - expected) ** 2 / expected).sum()
+    assert stats.chi2.sf(stat, len(zones) - 1) > CHI2_ALPHA, stat
+
+
+@requires_real
+@pytest.mark.realdata
+def test_measuring_the_real_samples_reproduces_the_committed_profile(tmp_path):
+    from pipeline.samplecity.measure_profile import main
+
+    out = tmp_path / "hourly_profile.csv"
+    main(["--real", str(REAL_DIR), "--out", str(out)])
+    assert out.read_bytes() == PROFILE_CSV.read_bytes()
 
 
 # --------------------------------------------------------------------- determinism

@@ -28,7 +28,8 @@ def setup(tmp_path_factory):
     root = tmp_path_factory.mktemp("eval")
     model = write_model_dir(random_scenario(31, n=5, rate=0.4, max_tt=300), root / "model")
     raw = yaml.safe_load((REPO / "params.yaml").read_text())
-    raw["sim"].update(horizon_s=3000, neighbors=3, dispatch_ratio={90: 0.5, 60: 1.0, raw["ppo"]["sweep"]["fleet"]: 0.5})
+    # ppo.sweep.fleet is null: the sweep's fleet is the first of eval.fleets, 90
+    raw["sim"].update(horizon_s=3000, neighbors=3, dispatch_ratio={90: 0.5, 60: 1.0})
     raw["eval"].update(episodes=3, fleets=[90, 60],
                        policies=["MaxWeight", "BackPressure", "Proportional", "CostSensitive", "None"])
     raw["ppo"]["seeds"] = 2

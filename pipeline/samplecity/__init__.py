@@ -6,10 +6,13 @@
 * ``taxi_zones.zip``: a zone shapefile in EPSG:2263 with the TLC attribute columns;
 * ``taxi_zone_lookup.csv``: the TLC lookup (quoted, CRLF, 265 rows).
 
-Its only inputs are the paper's published figures (``paper``, described in
+Its inputs are the paper's published figures (``paper``, described in
 ``paper/README.md``): its tables, and its own origin-destination demand as the
-authors published it. Nothing of the real TLC files (names, shapes or rows) is
-used. It is calibrated so that the pipeline recovers the paper's facts:
+authors published it. The paper gives the sample city only its 8-9 AM calibration; its
+other weekday hours follow an hour-of-day profile measured on real 2019 TLC samples
+(``hourly_profile.csv``, 69 zones x 24 shares, committed; :mod:`.measure_profile` made it).
+Nothing else of the real TLC files (names, shapes or rows) is used. It is calibrated so that
+the pipeline recovers the paper's facts:
 
 * the cleaning funnel of the appendix (6,896,317 -> 294,597 -> 255,183 -> 237,727 -> 200,761),
   exactly, by building the month from row categories of exact sizes (:mod:`.funnel`);
@@ -28,8 +31,14 @@ used. It is calibrated so that the pipeline recovers the paper's facts:
 
 How the month is built (all counts at the default 6,896,317 rows):
 
-* C, 6,601,720 rows with pickups outside 08:00-09:00 (a daily profile over all 31 days, plus a
-  few dated 2019-11-30, 2020-01-01, 2008-12-31 and 2009-01-01);
+* C, 6,601,720 rows with pickups outside 08:00-09:00, spread over the 31 days (plus a few dated
+  2019-11-30, 2020-01-01, 2008-12-31 and 2009-01-01). On a weekday a Manhattan zone's hours
+  follow the hour-of-day profile measured on the real 2019 samples (:mod:`.profile`): its own,
+  for the 40 zones with at least 500 weekday trips there, else that of its service zone (Yellow
+  Zone, Boro Zone). Its day is its calibrated morning times share[h] / share[8], every hour of
+  every zone then rescaled by one factor to the day's exact size of C (0.98 on 1-21 December).
+  The rows from the other boroughs, and weekends and Christmas everywhere, keep a synthetic
+  daily profile; all of C keeps the gravity model of destinations (below);
 * B, 39,414 window rows with a pickup or dropoff outside Manhattan (airports, the other
   boroughs, zones 264/265);
 * A2, 17,456 window rows inside Manhattan spoilt by exactly one kind of dirt, of the kinds and
@@ -74,7 +83,11 @@ Modules, in the order :func:`generate` uses them:
 * :mod:`.trips`: the fields of a clean trip record (distance, time, fare, surcharges);
 * :mod:`.dates`: the calendar of a month (table, weekend and late days; the days around it);
 * :mod:`.plan`: the categories spread over the days of the month;
+* :mod:`.profile`: the measured hour-of-day profile of the weekday outside the window;
 * :mod:`.month`: each day's rows, written into the month's parquet file.
+
+:mod:`.measure_profile` is not used by :func:`generate`: it measured ``hourly_profile.csv`` on
+``../shared/data/real`` and is how to measure it again.
 """
 
 from __future__ import annotations
@@ -102,7 +115,9 @@ from pipeline.samplecity.shapefile import write_zones, zone_features
 
 __all__ = ["generate", "generate_months"]
 
-GENERATOR_VERSION = "2.0"  # 2.0: the published demand replaces the calibrated gravity model
+#: 2.0: the published demand replaces the calibrated gravity model; 2.1: the weekday outside 8-9 AM
+#: follows the measured hourly profile (the window's rows unchanged).
+GENERATOR_VERSION = "2.1"
 #: The smallest month accepted (a floor, not a calibration): at 10,000 rows every category is
 #: scaled to 3.4% and the rarest ones are down to a few rows (the table's smallest zone 5, the
 #: rarest dirt kind 3), which still lets every step of the funnel be checked.

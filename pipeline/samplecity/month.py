@@ -20,10 +20,13 @@ from pipeline.samplecity.lookup import (
 )
 from pipeline.samplecity.paper import WINDOW_HOUR, paper_distance_table
 from pipeline.samplecity.plan import MonthPlan, outside_window_extra_spec
+from pipeline.samplecity.profile import weekday_weights
 from pipeline.samplecity.trips import base_trips, choice
 
 #: Relative pickups per hour of day outside the window (hour 8 never drawn): weekdays, weekends
-#: (synthetic shapes: a night trough, a morning rise on weekdays, an evening peak).
+#: (synthetic shapes: a night trough, a morning rise on weekdays, an evening peak). Weekdays'
+#: Manhattan pickups follow the measured profile instead (:mod:`.profile`); the weekday shape is
+#: that of the rows from the other boroughs, the airports and the unknown zones.
 HOURLY_WEEKDAY = np.array([2.2, 1.3, 0.9, 0.6, 0.6, 0.8, 2.1, 3.9, 0.0, 4.6, 4.5, 4.6, 4.9, 4.9, 5.0,
                            5.1, 4.5, 5.2, 6.1, 6.3, 5.7, 5.4, 5.2, 3.9])
 HOURLY_WEEKEND = np.array([4.0, 3.2, 2.4, 1.7, 1.1, 0.8, 0.8, 1.2, 0.0, 2.6, 3.5, 4.2, 4.6, 4.8, 4.8,
@@ -60,14 +63,20 @@ def _sample_ids(rng: np.random.Generator, weights: np.ndarray, n: int) -> np.nda
     return (np.searchsorted(c / c[-1], rng.random(n), side="right").clip(0, N_IDS - 1) + 1).astype(np.int64)
 
 
-def _pickups(rng: np.random.Generator, zm: ZoneModel, n: int, where: str) -> np.ndarray:
-    """Pickup LocationIDs: 'manhattan', 'outer' (other boroughs and airports) or 'any'."""
+def _pickup_parts(zm: ZoneModel) -> dict[str, np.ndarray]:
+    """Pickup probabilities per LocationID within each part of :data:`PICKUP_MIX`."""
     man = np.where(zm.manhattan, zm.weight, 0.0)
     outer = np.where(~zm.manhattan, zm.weight, 0.0)
     outer[id_index(UNKNOWN)] = 0.0
     airport = id_vector(QUEENS_AIRPORT_SHARES)
     unknown = id_vector(UNKNOWN_SHARES)
-    parts = {"manhattan": man / man.sum(), "airport": airport, "outer": outer / outer.sum(), "unknown": unknown}
+    return {"manhattan": man / man.sum(), "airport": airport, "outer": outer / outer.sum(),
+            "unknown": unknown}
+
+
+def _pickups(rng: np.random.Generator, zm: ZoneModel, n: int, where: str) -> np.ndarray:
+    """Pickup LocationIDs: 'manhattan', 'outer' (other boroughs and airports) or 'any'."""
+    parts = _pickup_parts(zm)
     if where == "manhattan":
         return _sample_ids(rng, parts["manhattan"], n)
     mix = dict(PICKUP_MIX)
@@ -75,6 +84,30 @@ def _pickups(rng: np.random.Generator, zm: ZoneModel, n: int, where: str) -> np.
         mix = {"airport": mix["airport"], "outer": mix["outer"]}
     w = sum(share * parts[k] for k, share in mix.items())
     return _sample_ids(rng, w, n)
+
+
+def _weekday_outside_cells(zm: ZoneModel) -> np.ndarray:
+    """Cumulative probabilities of the (LocationID, hour) cells of a weekday's out-of-window row
+    (flattened, ID-major): Manhattan by the measured profile (:mod:`.profile`), the rest of
+    :data:`PICKUP_MIX` at the synthetic :data:`HOURLY_WEEKDAY`."""
+    parts = _pickup_parts(zm)
+    others = sum(share * parts[k] for k, share in PICKUP_MIX.items() if k != "manhattan")
+    morning = np.where(zm.manhattan, zm.weight, 0.0)
+    w = weekday_weights(PICKUP_MIX["manhattan"], morning, others, HOURLY_WEEKDAY).ravel()
+    return np.cumsum(w) / w.sum()
+
+
+def _outside_rows(rng: np.random.Generator, zm: ZoneModel, n: int, day: dt.date,
+                  cal: MonthCalendar) -> tuple[np.ndarray, np.ndarray]:
+    """Pickup LocationIDs and hours of ``day``'s ``n`` out-of-window rows."""
+    if not cal.contains(day):  # stray dates: all in one hour
+        hour = np.full(n, outside_window_extra_spec(cal)[day][1])
+        return _pickups(rng, zm, n, "any"), hour
+    if day.weekday() >= 5 or day == cal.christmas:  # the synthetic weekend day, every zone alike
+        hour = choice(rng, (np.arange(24), HOURLY_WEEKEND), n)
+        return _pickups(rng, zm, n, "any"), hour
+    cell = np.searchsorted(_weekday_outside_cells(zm), rng.random(n), side="right").clip(0, N_IDS * 24 - 1)
+    return (cell // 24 + 1).astype(np.int64), (cell % 24).astype(np.int64)
 
 
 def _uniform_window_seconds(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -174,12 +207,7 @@ def day_rows(seed: np.random.SeedSequence, zm: ZoneModel, plan: MonthPlan, day: 
     n = int(plan.outside_window[cal.day_index(day)]) if inside else plan.outside_window_extra.get(day, 0)
     if n:
         r = rng_outside
-        profile = HOURLY_WEEKEND if day.weekday() >= 5 or day == cal.christmas else HOURLY_WEEKDAY
-        if not inside:  # stray dates: all in one hour
-            profile = np.zeros(24)
-            profile[outside_window_extra_spec(cal)[day][1]] = 1.0
-        hour = choice(r, (np.arange(24), profile), n)
-        pu = _pickups(r, zm, n, "any")
+        pu, hour = _outside_rows(r, zm, n, day, cal)
         add(pu, zm.sample_destinations(zm.day_cdf, pu, r), hour * 3600 + r.integers(0, 3600, n),
             background_dirt(r, n), "outside", rng=r)
     if not groups:

@@ -5,7 +5,10 @@ size and training seed at a time; the policy for fleet m and seed s is read from
 ``<models_dir>/ppo/fleet_<m>/seed_<s>/policy.pt`` (``PolicyConfig.models_dir``,
 ``PolicyConfig.seed``). At
 each decision it encodes the state as :class:`sim.env.Encoding` does in
-training, takes each node's most likely action, and turns the actions into y.
+training (with time bins, the clock time and t / T of the training horizon too),
+takes each node's most likely action, and turns the actions into y. A policy
+whose input size is not the scenario's observation (trained with time bins and
+used without, or the other way round) is a one-line error on loading.
 torch is imported only when a PPO policy is built, so listing the policies
 stays cheap.
 """
@@ -68,7 +71,9 @@ class PPO(Policy):
             raise UserError(f"{path}: trained on zones {settings['zones']}, not this scenario's zones")
         spec, cfg = settings["spec"], settings["config"]
         enc = Encoding(scenario, spec["alpha"], spec["neighbors"], spec["dispatch_ratio"], spec["obs_due_intervals"],
-                       spec["rebalance_interval"], spec["evmt_unit"], spec["queue_weights"])
+                       spec["rebalance_interval"], spec["evmt_unit"], spec["queue_weights"],
+                       horizon_s=spec["horizon_s"])
+        _check_observation(path, blob, settings, enc)
         agent = Agent(enc.obs_dim, enc.n, int(enc.single_action_space.nvec[0]), cfg["hidden"], cfg["layers"])
         agent.load_state_dict(blob["agent"])
         rms = None
@@ -92,22 +97,38 @@ class PPO(Policy):
         self.nbr = encoding.nbr
         self.due_intervals = encoding.k_intervals
 
-    def actions(self, p, v, due, in_transit) -> np.ndarray:
+    def actions(self, p, v, due, in_transit, t=None) -> np.ndarray:
         import torch
 
         from sim.agent import normalize_obs
 
-        obs = normalize_obs(self.enc.observe_arrays(p, v, due, in_transit), self.obs_rms)
+        obs = normalize_obs(self.enc.observe_arrays(p, v, due, in_transit, t), self.obs_rms)
         with torch.no_grad():
             return self.agent.greedy(torch.from_numpy(obs)).numpy()
 
     def decide_batch(self, db) -> np.ndarray:
-        a = self.actions(db.p, db.v, db.due, db.in_transit)
+        a = self.actions(db.p, db.v, db.due, db.in_transit, db.t)
         y = self.enc.actions_to_y(a, db.v)
         if db.active is not None:
             y[~db.active] = 0
         return y
 
     def decide(self, d) -> np.ndarray:
-        a = self.actions(d.p[None], d.v[None], d.due[None], d.in_transit[None])
+        a = self.actions(d.p[None], d.v[None], d.due[None], d.in_transit[None], np.array([d.t]))
         return self.enc.actions_to_y(a, d.v[None])[0]
+
+
+def _check_observation(path: Path, blob: dict, settings: dict, enc) -> None:
+    """A one-line UserError where the policy's input is not this scenario's observation (e.g. time bins).
+
+    The trained size is read from the weights themselves, so policies saved before the settings
+    recorded it are checked too; ``settings["bins"]`` (recorded for a multi-bin model) says why.
+    """
+    trained = int(blob["agent"]["actor.0.weight"].shape[1])
+    if trained == enc.obs_dim:
+        return
+    from sim.scenario import bins_text
+
+    was = bins_text(tuple(tuple(b) for b in settings.get("bins", ())))
+    raise UserError(f"{path}: trained on observations of {trained} values (demand model of {was}), but this "
+                    f"demand model gives {enc.obs_dim} ({enc.describe()}): retrain the policy on this model")
