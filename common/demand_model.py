@@ -130,8 +130,43 @@ RATE_FMT, INTERARRIVAL_FMT, TRIP_TIME_FMT, DISTANCE_FMT, TRAVEL_TIME_FMT = (
     "{:.17g}", "{:.6g}", "{:.1f}", "{:.4f}", "{:.0f}")
 
 
+class TimeBins:
+    """What piecewise-constant rates imply, for a class with ``bins`` and its rates under the names
+    :attr:`RATE` (the mean, (n, n)) and :attr:`BIN_RATES` ((B, n, n) with B >= 2 bins, else None).
+
+    Shared by :class:`DemandModel` and the simulator's ``Scenario``, which hold the same bins.
+    """
+
+    RATE, BIN_RATES = "rate", "bin_rates"
+
+    @property
+    def _bin_rates(self) -> np.ndarray | None:
+        return getattr(self, self.BIN_RATES)
+
+    @property
+    def n_bins(self) -> int:
+        return 1 if self._bin_rates is None else len(self.bins)
+
+    @property
+    def rates(self) -> np.ndarray:
+        """(B, n, n): lambda_ij(b) per bin (one bin: the rate matrix as ``[None]``)."""
+        return getattr(self, self.RATE)[None] if self._bin_rates is None else self._bin_rates
+
+    @property
+    def bin_offsets_s(self) -> np.ndarray:
+        """(B,) int64: each bin's start in seconds after the first bin's start (the episode's step)."""
+        if self._bin_rates is None:
+            return np.zeros(1, dtype=np.int64)
+        return np.array([a - self.bins[0][0] for a, _ in self.bins], dtype=np.int64)
+
+    @property
+    def span_s(self) -> int | None:
+        """Seconds from the first bin's start to the last bin's end; None with one bin (any horizon)."""
+        return None if self._bin_rates is None else int(self.bins[-1][1] - self.bins[0][0])
+
+
 @dataclass(frozen=True, eq=False)
-class DemandModel:
+class DemandModel(TimeBins):
     """The contents of a model directory (see the module docstring for each field's meaning)."""
 
     zone_ids: tuple[int, ...]
@@ -152,27 +187,6 @@ class DemandModel:
     @property
     def n(self) -> int:
         return len(self.zone_ids)
-
-    @property
-    def n_bins(self) -> int:
-        return max(1, len(self.bins))
-
-    @property
-    def rates(self) -> np.ndarray:
-        """(B, n, n): lambda_ij(b) per bin (one bin: ``rate[None]``)."""
-        return self.rate[None] if self.bin_rates is None else self.bin_rates
-
-    @property
-    def bin_offsets_s(self) -> np.ndarray:
-        """(B,) int64: each bin's start in seconds after the first bin's start (episode time)."""
-        if not self.bins:
-            return np.zeros(1, dtype=np.int64)
-        return np.array([a - self.bins[0][0] for a, _ in self.bins], dtype=np.int64)
-
-    @property
-    def span_s(self) -> int | None:
-        """Seconds from the first bin's start to the last bin's end; None with one bin (any horizon)."""
-        return None if self.n_bins == 1 else int(self.bins[-1][1] - self.bins[0][0])
 
     def validate(self, where: str = "demand model") -> DemandModel:
         """Check shapes and values; return self (the reader's checks, for a model built in memory)."""

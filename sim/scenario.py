@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from common import demand_model
-from common.demand_model import DemandModel, clock
+from common.demand_model import DemandModel, TimeBins, clock
 from common.errors import UserError
 
 
@@ -58,7 +58,7 @@ def check_horizon(horizon_s: int, span_s: int | None, bins: tuple[tuple[int, int
 
 
 @dataclass(frozen=True, eq=False)
-class Scenario:
+class Scenario(TimeBins):
     """A validated network (see the module docstring for the notation)."""
 
     zone_ids: tuple[int, ...]
@@ -88,26 +88,8 @@ class Scenario:
             raise ValueError(f"{len(self.bins)} bins but no rate matrix per bin (bin_lam)")
 
     # ------------------------------------------------------------------ time bins
-    @property
-    def n_bins(self) -> int:
-        return 1 if self.bin_lam is None else len(self.bins)
-
-    @property
-    def rates(self) -> np.ndarray:
-        """(B, n, n): lambda_ij(b) per bin (one bin: ``lam[None]``)."""
-        return self.lam[None] if self.bin_lam is None else self.bin_lam
-
-    @property
-    def bin_offsets_s(self) -> np.ndarray:
-        """(B,) int64: the step at which each bin starts (0 for the first)."""
-        if self.bin_lam is None:
-            return np.zeros(1, dtype=np.int64)
-        return np.array([a - self.bins[0][0] for a, _ in self.bins], dtype=np.int64)
-
-    @property
-    def span_s(self) -> int | None:
-        """Steps from the first bin's start to the last bin's end; None with one bin (any horizon)."""
-        return None if self.bin_lam is None else int(self.bins[-1][1] - self.bins[0][0])
+    # n_bins, rates, bin_offsets_s and span_s: TimeBins, over lam and bin_lam
+    RATE, BIN_RATES = "lam", "bin_lam"
 
     @property
     def day_start_s(self) -> int | None:

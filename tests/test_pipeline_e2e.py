@@ -267,13 +267,16 @@ def test_replay_of_the_recorded_trips_reruns_only_the_evaluation(full):
     assert "Recorded trips against the Poisson model" in html and "these recorded trips are synthetic" in html
 
 
-def test_hourly_bins_run_through_the_data_half(tmp_path_factory):
+def test_hourly_bins_run_through_the_pipeline(tmp_path_factory):
     """demand.bins hourly from 06:00 to 22:00: clean keeps the span, fit tests every zone and bin,
-    demand writes one rate matrix per bin and their mean, and the fits report shows the day."""
+    demand writes one rate matrix per bin and their mean, and the fits report shows the day; PPO
+    trains and every policy is evaluated over the 16-hour episode, with waits per bin of arrival."""
     from common import demand_model
 
-    root = make_workspace(tmp_path_factory.mktemp("hourly"), {**SMALL, "demand.bins": "06:00..22:00/60m"})
-    dvc("repro", "report_fits", cwd=root)
+    day = {"demand.bins": "06:00..22:00/60m", "sim.horizon_s": 16 * 3600, "ppo.seeds": 1,
+           "ppo.sweep.alphas": [10.0]}
+    root = make_workspace(tmp_path_factory.mktemp("hourly"), {**SMALL, **day})
+    dvc("repro", cwd=root)
     funnel = json.loads((root / "results/clean/funnel.json").read_text())
     assert funnel["window"] == ["06:00", "22:00"] and len(funnel["bins"]) == 16
     bins = pl.read_csv(root / "results/fit/bins.csv")
@@ -285,4 +288,14 @@ def test_hourly_bins_run_through_the_data_half(tmp_path_factory):
     assert demand_model.read_recorded(root / "data/model").window_s == 16 * 3600
     html = (root / "reports/fits.html").read_text()
     assert "Time bins: the day's demand and per-bin fits" in html and "hour-of-day profile measured" in html
-    assert "up to date" in dvc("status", "report_fits", cwd=root).stdout
+    met = json.loads((root / "results/evaluate/metrics.json").read_text())
+    assert met["settings"]["horizon_s"] == 16 * 3600 and len(met["settings"]["fluid_bound"]["bins"]) == 16
+    for fleet in met["fleets"].values():
+        for name in ("PPO", "MaxWeight", "None"):
+            by_bin = fleet[name]["by_bin"]
+            assert len(by_bin["avg_wait_min"]) == 16, name
+            # every passenger arrives in one bin: the bins' arrivals add up to the episode's
+            assert sum(by_bin["arrivals"]) == pytest.approx(fleet[name]["arrivals"]), name
+    settings = json.loads(next((root / "models/ppo").glob("fleet_*/seed_0/summary.json")).read_text())
+    assert settings["state"]["decisions"] == 2 * 2 * 576  # smoke: 2 iterations of 2 episodes of 576 decisions
+    assert "up to date" in dvc("status", cwd=root).stdout
