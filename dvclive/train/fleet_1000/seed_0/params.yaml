@@ -21,7 +21,7 @@ validation_episodes: 4
 validation_seed: 10000
 device: cpu
 alpha: 10.0
-neighbors: all
+neighbors: min(30, n-1)
 dispatch_ratio: 0.5
 rebalance_interval: 100
 horizon_s: 36000
