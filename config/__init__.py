@@ -18,6 +18,7 @@ from typing import Annotated
 from pydantic import Field, model_validator
 
 from common import params as common_params
+from common.errors import UserError
 from common.params import NonNegFloat, PARAMS_FILE, Section
 from pipeline.schema import (
     CleanParams, DataParams, DemandParams, FitParams, ModelParams, ZonesParams,
@@ -77,7 +78,24 @@ def validate(raw: object, path: Path = PARAMS_FILE) -> Params:
     return common_params.validate(Params, raw, path)
 
 
+def mixed_keys(raw: object, key: str = "") -> str | None:
+    """The first mapping of ``raw`` (by its dotted key) whose keys mix numbers and text, else None.
+
+    DVC sorts a mapping's keys when it writes dvc.lock, and numbers beside text make it fail
+    after the stage has run; a params file must write such keys all quoted.
+    """
+    if not isinstance(raw, dict):
+        return None
+    if len({isinstance(k, str) for k in raw}) > 1:
+        return key
+    return next((found for k, v in raw.items() if (found := mixed_keys(v, f"{key}.{k}" if key else str(k)))), None)
+
+
 def load(path: str | Path = PARAMS_FILE) -> Params:
     """Read and validate the whole params file."""
     path = Path(path)
-    return validate(common_params.read_yaml(path), path)
+    raw = common_params.read_yaml(path)
+    if key := mixed_keys(raw):
+        raise UserError(f"{path}: invalid parameters: '{key}': mixes number and text keys, which DVC cannot "
+                        'sort when it writes dvc.lock; quote every key ("1000", "1.25x", "default")')
+    return validate(raw, path)

@@ -51,13 +51,10 @@ class SimParams(Section):
 
     @field_validator("dispatch_ratio", mode="before")
     @classmethod
-    def _keys_of_one_kind(cls, v: object) -> object:
-        # DVC sorts a params mapping's keys when it writes dvc.lock: a number beside a text key
-        # ("1.25x", "default") makes it fail after the stage has run, so such a mapping is refused here.
-        if isinstance(v, dict) and len({isinstance(k, str) for k in v}) > 1:
-            raise ValueError("mixes number and text keys, which DVC cannot sort when it writes dvc.lock; "
-                             'quote every key ("1000", "1.25x", "default")')
-        if isinstance(v, dict):  # a quoted number of vehicles is that number
+    def _quoted_fleets(cls, v: object) -> object:
+        # A quoted number of vehicles is that number: params.yaml quotes every key of a mapping that
+        # also has text keys ("1.25x", "default"), which config.load requires for DVC's sake.
+        if isinstance(v, dict):
             return {int(k) if isinstance(k, str) and k.isdigit() else k: r for k, r in v.items()}
         return v
 

@@ -64,10 +64,19 @@ def test_a_dispatch_ratio_mapping_serves_unlisted_fleets_from_its_default():
     assert _params().sim.dispatch_ratio_for(2128, "1.25x") == 0.5  # the repository's default entry
 
 
-def test_number_and_text_keys_together_are_refused_before_dvc_cannot_sort_them():
+def test_number_and_text_keys_together_are_refused_before_dvc_cannot_sort_them(tmp_path):
+    raw = copy.deepcopy(RAW)
+    raw["sim"]["dispatch_ratio"] = {1000: 0.5, 600: 1.0, "default": 0.5}
+    path = tmp_path / "params.yaml"
+    path.write_text(yaml.safe_dump(raw))
     with pytest.raises(UserError, match=r"'sim.dispatch_ratio': mixes number and text keys.*quote every key"):
-        _params(sim__dispatch_ratio={1000: 0.5, 600: 1.0, "default": 0.5})
-    assert _params(sim__dispatch_ratio={1000: 0.5, 600: 1.0}).sim.dispatch_ratio == {1000: 0.5, 600: 1.0}
+        config.load(path)
+    raw["sim"]["dispatch_ratio"] = {1000: 0.5, 600: 1.0}
+    path.write_text(yaml.safe_dump(raw))
+    assert config.load(path).sim.dispatch_ratio == {1000: 0.5, 600: 1.0}
+    # the parsed params, dumped and validated again (sim.evaluate's overrides), hold numbers and "default"
+    again = config.validate(config.load().model_dump(mode="python"))
+    assert again.sim.dispatch_ratio == {1000: 0.5, 600: 1.0, "default": 0.5}
 
 
 def test_a_missing_dispatch_ratio_is_one_line_naming_the_key_not_the_whole_file():
