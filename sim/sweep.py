@@ -55,7 +55,8 @@ def main() -> None:
     t0 = time.perf_counter()
     seeds = training_seeds(params.seed, sw.seeds)
     spec = params.sweep_fleet
-    fleet = fleets.resolve([spec], load_model_dir(MODEL_DIR), params.sim.horizon_s)[spec]
+    scenario = load_model_dir(MODEL_DIR)  # for the fleet's size now, and for the evaluation after training
+    fleet = fleets.resolve([spec], scenario, params.sim.horizon_s)[spec]
     jobs = [{"params_file": "params.yaml", "model_dir": str(MODEL_DIR), "fleet": fleet, "fleet_spec": spec,
              "alpha": a, "seed": s, "out": str(run_dir(alpha_dir(a), fleet, s)), "iterations": sw.iterations}
             for a in sw.alphas for s in seeds]
@@ -64,7 +65,6 @@ def main() -> None:
         run_jobs(jobs, params.ray)
         train_s = time.perf_counter() - t0
 
-        scenario = load_model_dir(MODEL_DIR)
         config = PolicyConfig.from_params(params.sim)
         factories: dict = policy_factories([BASELINE], config)
         for a in sw.alphas:
