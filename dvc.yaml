@@ -225,6 +225,7 @@ stages:
       - sim/env.py
       - sim/arrivals.py
       - sim/core.py
+      - sim/state.py
       - sim/episode.py
       - sim/runner.py
       - sim/scenario.py
@@ -287,6 +288,7 @@ stages:
       - sim/env.py
       - sim/arrivals.py
       - sim/core.py
+      - sim/state.py
       - sim/episode.py
       - sim/runner.py
       - sim/scenario.py
@@ -346,6 +348,7 @@ stages:
       - sim/env.py
       - sim/arrivals.py
       - sim/core.py
+      - sim/state.py
       - sim/episode.py
       - sim/runner.py
       - sim/scenario.py
@@ -413,6 +416,7 @@ stages:
       - sim/env.py
       - sim/arrivals.py
       - sim/core.py
+      - sim/state.py
       - sim/episode.py
       - sim/runner.py
       - sim/scenario.py

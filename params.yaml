@@ -84,6 +84,7 @@ eval:
   fleets: [1000, 600]              # vehicles, or "<f>x": f times the fluid bound, rounded up (sim/fleets.py)
   policies: [PPO, MaxWeight, BackPressure, Proportional, CostSensitive, None]
   arrivals: poisson                # poisson (drawn from the model) | replay (the held-out weekdays' recorded trips, sim/replay.py)
+  replay_trip_time: model          # with replay: model (passengers ride t_ij = d_ij / speed) | recorded (their recorded trip times)
 
 ppo:
   profile: default                 # default (~8 min per policy) | paper (the paper's Table 3) | smoke (tests)

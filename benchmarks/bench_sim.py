@@ -19,6 +19,9 @@ pinned to one CPU with NUMBA_NUM_THREADS=1:
   episode at a time and batched over 11 episodes, beside MaxWeight through the same Python path;
 * impatient passengers: the dynamics with and without a patience (``sim.patience_s`` =
   600 s) on the same drawn passengers, at m = 1000 and m = 600, best of N each, interleaved;
+* own trip times (``Arrivals.trip_time``, what ``eval.replay_trip_time: recorded`` gives): the
+  dynamics of the same passengers riding t_ij through the own-time path, and riding a lognormal
+  around it (sigma 0.3), beside the plain path, best of N each, interleaved;
 * time bins: a 16-hour day of hourly bins (06:00-22:00, a two-peak profile of the same mean
   rate, tests.scenarios.hourly_day): drawing its passengers per bin, beside one bin's draw over
   the same 16 hours, and the dynamics of the day under MaxWeight, best of N;
@@ -170,6 +173,24 @@ def main(argv: list[str] | None = None) -> dict:
             "with_over_without_time": min(patient_t) / min(plain_t), "abandoned": res.abandoned,
             "abandon_rate": res.abandon_rate}
 
+    # Own trip times: the same passengers with t_ij as their own trip time (identical results, tested
+    # in tests/test_trip_times.py) and with noisy ones, against the plain path, interleaved as above.
+    own_tt = sc.tt[arr0.origin, arr0.dest]
+    noisy = np.maximum(1, np.rint(own_tt * np.random.default_rng(0).lognormal(0.0, 0.3, arr0.count))).astype(np.int64)
+    sim_own = BatchSim(sc, 1, HORIZON, INTERVAL, max_trip_s=int(noisy.max()))
+    own_runs = {"plain": arr0, "own_t_ij": arr0._replace(trip_time=own_tt), "own_noisy": arr0._replace(trip_time=noisy)}
+    own_t: dict[str, list[float]] = {k: [] for k in own_runs}
+
+    def run_own(arr):
+        sim_own.load(0, arr)
+        run_compiled(sim_own, mw)
+
+    for _ in range(args.repeats):
+        for key, arr in own_runs.items():
+            own_t[key].append(best_of(lambda arr=arr: run_own(arr), 1))
+    trip_times = {f"{k}_sim_s_per_s": HORIZON / min(v) for k, v in own_t.items()}
+    trip_times["own_over_plain_time"] = min(own_t["own_t_ij"]) / min(own_t["plain"])
+
     # Time bins: a day of 16 hourly bins, drawn bin by bin (sim/arrivals.py), and its dynamics.
     day = hourly_day(sc)
     day_s = day.span_s
@@ -306,6 +327,7 @@ def main(argv: list[str] | None = None) -> dict:
         "policy_cost_per_decision_us": per_decision,
         "ppo_evaluation": ppo_eval,
         "patience": patience,
+        "trip_times": trip_times,
         "time_bins": bins,
         "peak_rss_mib": peak_mib,
         "targets": {"sim_s_per_s": 1_000_000, "ratio_vs_reference": 100},
@@ -330,6 +352,9 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"patience {PATIENCE_S:g} s, m = {m:<5}: {e['with_sim_s_per_s']:12,.0f} sim-s per s with, "
               f"{e['without_sim_s_per_s']:12,.0f} without (x{e['with_over_without_time']:.2f} the time; "
               f"{e['abandoned']} abandoned, {100 * e['abandon_rate']:.1f}%)")
+    print(f"own trip times         : {trip_times['own_t_ij_sim_s_per_s']:12,.0f} sim-s per s riding t_ij through "
+          f"the own-time path, {trip_times['own_noisy_sim_s_per_s']:12,.0f} riding noisy times, "
+          f"{trip_times['plain_sim_s_per_s']:12,.0f} plain (x{trip_times['own_over_plain_time']:.2f} the time)")
     print(f"time bins, {bins['bins']} hourly : drawing a {day_s // 3600} h day {draw_day_s * 1e3:.2f} ms "
           f"({draw_day_one_bin_s * 1e3:.2f} ms for one bin over the same hours); dynamics "
           f"{day_dyn_s * 1e3:.2f} ms -> {day_s / day_dyn_s:12,.0f} sim-s per s ({arr_day.count} arrivals; "

@@ -34,6 +34,11 @@ def dumps_json(obj: object) -> str:
     return json.dumps(obj, indent=2, default=_json_default, allow_nan=False) + "\n"
 
 
+def metric(x: float) -> float:
+    """A figure as the metrics files hold it: a float rounded to 6 decimals (their one precision)."""
+    return float(round(float(x), 6))
+
+
 def write_json(path: str | Path, obj: object) -> None:
     Path(path).write_text(dumps_json(obj))
 

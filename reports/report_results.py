@@ -398,7 +398,8 @@ def replay_section(met: dict) -> dict | None:
         rows.sort(key=lambda r: r["rank"]["avg_wait_min"][1] or 0)
         fleets.append({"fleet": int(fleet), "rows": rows, "ranks": ranks})
     return {**{k: rep[k] for k in ("synthetic", "data_source", "days", "trips_per_day", "episodes", "days_repeat",
-                                   "windows_per_episode")}, "fleets": fleets}
+                                   "windows_per_episode")}, "fleets": fleets,
+            "trip_time": rep.get("trip_time", "model"), "trip_time_s": rep.get("trip_time_s")}
 
 
 def abandonment_figure(rows: list[dict], patience_s: float) -> str:

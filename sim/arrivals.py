@@ -79,6 +79,7 @@ class Arrivals(NamedTuple):
     origin: np.ndarray  # (N,) int32
     dest: np.ndarray  # (N,) int32
     patience: np.ndarray | None = None  # (N,) float64 seconds the passenger waits at most; None: forever
+    trip_time: np.ndarray | None = None  # (N,) int steps the passenger rides (recorded); None: t_ij
 
     @property
     def count(self) -> int:

@@ -35,6 +35,11 @@ moves past it). Without patience that code is not even compiled in. A flag is
 the step s a passenger stopped waiting at: s + 1 matched, -(s + 1) left, 0 waiting;
 time bins run these steps too, deadlines or not, for each passenger's wait.
 
+Own trip times (``Arrivals.trip_time``: the recorded trips replayed with their
+recorded durations, :mod:`sim.replay`). A passenger with trip time s_k rides
+s_k steps instead of t_ij (kept in the ``TRIP`` row of ``ab``); the ring is
+sized for the longest, and empty vehicles still take t_ij.
+
 Accounting. The post-matching queue q[t] = sum_i p_i is recorded every step
 (``area``), so by Little's law in its exact discrete form
 sum_t q[t] = (sum of waits of the served) + (sum of waits of those who left,
@@ -56,13 +61,12 @@ their node's FCFS queue, a linked list through ``nxt`` (``head``, ``last``,
 slot of the nodes that receive vehicles then. Kernels are pure: arrays in,
 arrays mutated, no I/O, no random numbers. :class:`BatchSim` is the Python
 face of the kernels; what an episode reports and the checks of its state are
-in :mod:`sim.episode`.
+in :mod:`sim.episode`, and the layout of the state in :mod:`sim.state`.
 """
 
 from __future__ import annotations
 
 from operator import attrgetter
-from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -70,6 +74,10 @@ import numpy as np
 from sim.arrivals import Arrivals, deadlines
 from sim.episode import EpisodeResult, InvariantError, check_invariants, reached_bins, waits_by_bin  # noqa: F401
 from sim.scenario import Scenario
+from sim.state import (
+    AB_KEEP, AB_LAST, AB_LEN, AB_NEXT, AB_NODE, AB_ON, AB_OWN, AB_WAIT, DEADLINE, GONE, TRIP, WHO, Net, allocate,
+    ring_size,
+)
 
 _JIT = dict(cache=True, nogil=True, boundscheck=False)
 # Helpers that take the state tuple are inlined into their callers: a call that passes
@@ -79,90 +87,6 @@ _INLINE = dict(_JIT, inline="always")
 
 class InvalidActionError(ValueError):
     """A rebalancing decision broke y_ij >= 0, y_ii = 0 or sum_j y_ij <= v_i (a policy bug)."""
-
-
-class Net(NamedTuple):
-    """What every episode of a batch shares."""
-
-    tt: np.ndarray  # (n, n) int64, t_ij
-    dist: np.ndarray  # (n, n) float64, d_ij
-    horizon: int  # T, steps per episode
-    interval: int  # Delta, steps between decisions
-    mask: int  # R - 1, R the ring size (a power of two > t_max)
-    qweight: np.ndarray  # (n,) float64 weights w_i of a weighted queue sum_i w_i p_i, or (0,): none kept
-
-
-# The patience state of the Batch. Rows of ``ab`` (B, 3, cap): the deadlines d < T ascending,
-# the passenger of each, and passenger k's state (0 waiting or not arrived, s + 1 / -(s + 1): matched / left at s).
-DEADLINE, WHO, GONE = 0, 1, 2
-# Columns of ``ab_count`` (B, 6 + n): the next deadline, the number of deadlines, the total wait of those
-# who left (arrival to leaving), how many left in the last interval, 1 if the passengers have a patience,
-# 1 if GONE is kept without deadlines (time bins); then, from AB_NODE, how many left from each origin i.
-AB_NEXT, AB_LEN, AB_WAIT, AB_LAST, AB_ON, AB_KEEP, AB_NODE = 0, 1, 2, 3, 4, 5, 6
-
-
-class Batch(NamedTuple):
-    """State of B episodes (leading axis b); see the module docstring."""
-
-    t: np.ndarray  # (B,) current step: the decision step while not done, T when done
-    done: np.ndarray  # (B,) bool
-    v: np.ndarray  # (B, n) idle vehicles
-    qlen: np.ndarray  # (B, n) p_i, passengers waiting at node i
-    head: np.ndarray  # (B, n) first waiting passenger of node i (index k into ev_*), if qlen > 0
-    last: np.ndarray  # (B, n) last waiting passenger of node i, if qlen > 0
-    nxt: np.ndarray  # (B, cap) int32 the passenger queued behind passenger k at its node
-    ev_node: np.ndarray  # (B, cap) int32 origin of the k-th passenger in arrival order
-    ev_time: np.ndarray  # (B, cap) int32 its arrival step
-    ev_dest: np.ndarray  # (B, cap) int32 its destination
-    ev_ptr: np.ndarray  # (B,) next passenger to arrive
-    n_pass: np.ndarray  # (B,) passengers of the episode
-    due: np.ndarray  # (B, R, n) int32 vehicles arriving at node j at step s (slot s mod R)
-    due_bits: np.ndarray  # (B, R, W) uint64: bit j of word j // 64 set iff due[b, slot, j] may be > 0
-    in_transit: np.ndarray  # (B, n) vehicles on their way to node j (occupied or empty)
-    x_count: np.ndarray  # (B, n, n) passenger trips started i -> j
-    y_count: np.ndarray  # (B, n, n) rebalancing trips started i -> j
-    waiting: np.ndarray  # (B,) sum_i p_i
-    served: np.ndarray  # (B,)
-    wait_served: np.ndarray  # (B,) total wait (s) of matched passengers
-    area: np.ndarray  # (B,) sum of q[s] over recorded steps
-    area_steps: np.ndarray  # (B,) steps recorded so far
-    last_area: np.ndarray  # (B,) sum of q over the last completed interval
-    last_steps: np.ndarray  # (B,) its number of steps
-    warea: np.ndarray  # (B,) float64 sum over recorded steps of sum_i w_i q_i[s] (with Net.qweight)
-    last_warea: np.ndarray  # (B,) float64 the same over the last completed interval
-    last_evmt: np.ndarray  # (B,) float64 EVMT of the last decision
-    last_trips: np.ndarray  # (B,) rebalancing trips of the last decision
-    evmt: np.ndarray  # (B,) float64 running EVMT
-    samples_p: np.ndarray  # (B, D, n) int32 p_i at each decision
-    samples_v: np.ndarray  # (B, D, n) int32 v_i at each decision
-    # Patience, in two arrays: every array of the state costs reference-count updates at each decision
-    # (~1% of an episode per array). Rows and columns: DEADLINE ... and AB_NEXT ... above.
-    ab: np.ndarray  # (B, 3, cap) int32: deadlines d < T ascending, whose, passenger k's state (GONE row)
-    ab_count: np.ndarray  # (B, 5 + n) int64: next deadline, deadlines, waits and counts of those who left
-
-
-def ring_size(max_travel_time: int) -> int:
-    """The smallest power of two above t_max."""
-    return 1 << int(max_travel_time).bit_length()
-
-
-def allocate(batch_size: int, n: int, ring: int, decisions: int, capacity: int) -> Batch:
-    B = batch_size
-    i64 = np.int64
-    return Batch(
-        t=np.zeros(B, i64), done=np.ones(B, np.bool_), v=np.zeros((B, n), i64),
-        qlen=np.zeros((B, n), i64), head=np.zeros((B, n), i64), last=np.zeros((B, n), i64),
-        nxt=np.zeros((B, capacity), np.int32), ev_node=np.zeros((B, capacity), np.int32),
-        ev_time=np.zeros((B, capacity), np.int32), ev_dest=np.zeros((B, capacity), np.int32),
-        ev_ptr=np.zeros(B, i64), n_pass=np.zeros(B, i64), due=np.zeros((B, ring, n), np.int32),
-        due_bits=np.zeros((B, ring, (n + 63) // 64), np.uint64),
-        in_transit=np.zeros((B, n), i64), x_count=np.zeros((B, n, n), i64), y_count=np.zeros((B, n, n), i64),
-        waiting=np.zeros(B, i64), served=np.zeros(B, i64), wait_served=np.zeros(B, i64),
-        area=np.zeros(B, i64), area_steps=np.zeros(B, i64), last_area=np.zeros(B, i64),
-        last_steps=np.zeros(B, i64), warea=np.zeros(B), last_warea=np.zeros(B), last_evmt=np.zeros(B), last_trips=np.zeros(B, i64), evmt=np.zeros(B),
-        samples_p=np.zeros((B, decisions, n), np.int32), samples_v=np.zeros((B, decisions, n), np.int32),
-        ab=np.zeros((B, 3, capacity), np.int32), ab_count=np.zeros((B, AB_NODE + n), i64),
-    )
 
 
 # ------------------------------------------------------------------ step kernels
@@ -203,8 +127,14 @@ def _next_due(bits, slot, word, m, clear):
 @numba.njit(**_INLINE)
 def _send(due, due_bits, in_transit, count, tt, mask, t, i, j, a):
     """a vehicles leave node i at step t for node j, where they arrive t_ij later."""
+    _send_at(due, due_bits, in_transit, count, mask, t + tt[_U(i), _U(j)], i, j, a)
+
+
+@numba.njit(**_INLINE)
+def _send_at(due, due_bits, in_transit, count, mask, arrive, i, j, a):
+    """a vehicles leave node i for node j, where they arrive at step ``arrive``."""
     ui, uj = _U(i), _U(j)
-    slot = _U((t + tt[ui, uj]) & mask)
+    slot = _U(arrive & mask)
     due[slot, uj] += a
     due_bits[slot, _U(j >> 6)] |= _ONE << (uj & _SIXTY_THREE)
     in_transit[uj] += a
@@ -212,10 +142,12 @@ def _send(due, due_bits, in_transit, count, tt, mask, t, i, j, a):
 
 
 @numba.njit(**_INLINE)
-def _match(i, t, v, qlen, head, nxt, ev_time, ev_dest, due, due_bits, in_transit, x_count, tt, mask, gone, lazy):
+def _match(i, t, v, qlen, head, nxt, ev_time, ev_dest, due, due_bits, in_transit, x_count, tt, mask, gone, lazy,
+           own, trip):
     """Match x_i = min(p_i, v_i) waiting passengers of node i at step t, oldest first: returns (x, waits).
 
     With ``lazy`` (patience or time bins) it skips those who left and flags the matched: ``gone`` = t + 1.
+    With ``own`` passenger k rides ``trip[k]`` steps instead of t_ij.
     """
     ui = _U(i)
     x = min(qlen[ui], v[ui])
@@ -228,7 +160,10 @@ def _match(i, t, v, qlen, head, nxt, ev_time, ev_dest, due, due_bits, in_transit
             gone[_U(q)] = t + 1
         uq = _U(q)
         w += t - ev_time[uq]
-        _send(due, due_bits, in_transit, x_count, tt, mask, t, i, ev_dest[uq], 1)
+        if own:
+            _send_at(due, due_bits, in_transit, x_count, mask, t + trip[uq], i, ev_dest[uq], 1)
+        else:
+            _send(due, due_bits, in_transit, x_count, tt, mask, t, i, ev_dest[uq], 1)
         q = nxt[uq]
     head[ui] = q
     qlen[ui] -= x
@@ -238,7 +173,7 @@ def _match(i, t, v, qlen, head, nxt, ev_time, ev_dest, due, due_bits, in_transit
 
 @numba.njit(**_INLINE)
 def _step(t, k, end, v, qlen, head, last, nxt, ev_node, ev_time, ev_dest, due, due_bits, in_transit, x_count,
-          tt, mask, gone, lazy):
+          tt, mask, gone, lazy, own, trip):
     """Vehicle arrivals, passenger arrivals and matching of step t, k the next passenger to arrive.
 
     Returns (new k, arrived, matched, wait of the matched).
@@ -257,7 +192,7 @@ def _step(t, k, end, v, qlen, head, last, nxt, ev_node, ev_time, ev_dest, due, d
         v[ui] += c
         if qlen[ui] > 0:
             x, w = _match(i, t, v, qlen, head, nxt, ev_time, ev_dest, due, due_bits, in_transit, x_count,
-                          tt, mask, gone, lazy)
+                          tt, mask, gone, lazy, own, trip)
             matched += x
             wait += w
     # Matching after each arrival equals matching once after all of them: FCFS, min(p, v).
@@ -267,7 +202,10 @@ def _step(t, k, end, v, qlen, head, last, nxt, ev_node, ev_time, ev_dest, due, d
         ui = _U(i)
         arrived += 1
         if v[ui] > 0 and qlen[ui] == 0:  # the usual case: a vehicle is idle here, leave at once (wait 0)
-            _send(due, due_bits, in_transit, x_count, tt, mask, t, i, ev_dest[uk], 1)
+            if own:
+                _send_at(due, due_bits, in_transit, x_count, mask, t + trip[uk], i, ev_dest[uk], 1)
+            else:
+                _send(due, due_bits, in_transit, x_count, tt, mask, t, i, ev_dest[uk], 1)
             v[ui] -= 1
             matched += 1
             if lazy:
@@ -281,7 +219,7 @@ def _step(t, k, end, v, qlen, head, last, nxt, ev_node, ev_time, ev_dest, due, d
             qlen[ui] += 1
             if v[ui] > 0:
                 x, w = _match(i, t, v, qlen, head, nxt, ev_time, ev_dest, due, due_bits, in_transit, x_count,
-                              tt, mask, gone, lazy)
+                              tt, mask, gone, lazy, own, trip)
                 matched += x
                 wait += w
         k += 1
@@ -320,6 +258,7 @@ def _run_steps(st, net, b, lazy):
     wacc = 0.0
     ub = _U(b)
     gone = st.ab[b, GONE] if lazy else nxt  # without patience no flag is read or written
+    own, trip = st.ab_count[ub, AB_OWN] > 0, st.ab[b, TRIP]
     ap, n_ab = st.ab_count[ub, AB_NEXT], st.ab_count[ub, AB_LEN]
     left = left_wait = 0
     weighted = net.qweight.shape[0] > 0
@@ -348,7 +287,7 @@ def _run_steps(st, net, b, lazy):
                 left += 1
                 left_wait += t - ev_time[uk]
         k, arrived, matched, w = _step(t, k, end, v, qlen, head, last, nxt, ev_node, ev_time, ev_dest, due,
-                                       due_bits, in_transit, x_count, tt, mask, gone, lazy)
+                                       due_bits, in_transit, x_count, tt, mask, gone, lazy, own, trip)
         waiting += arrived - matched
         served += matched
         wait += w
@@ -489,11 +428,12 @@ def advance(st, net, y, clip, status):
 
 
 @numba.njit(**_JIT)
-def load_episode(st, net, b, time, origin, dest, v0, ab_time, ab_who, patient, keep):
+def load_episode(st, net, b, time, origin, dest, v0, ab_time, ab_who, patient, keep, trip):
     """Put an episode's passengers (in arrival order) and initial fleet into slot b; run step 0.
 
     ``ab_time``/``ab_who``: the deadlines before T, ascending, and whose they are (empty: no patience).
     ``keep``: flag every passenger (``GONE``) even without deadlines (time bins).
+    ``trip``: each passenger's own trip time in steps, or empty (they ride t_ij).
     """
     n = st.v.shape[1]
     N = time.shape[0]
@@ -509,6 +449,10 @@ def load_episode(st, net, b, time, origin, dest, v0, ab_time, ab_who, patient, k
     st.ab_count[b, AB_LEN] = M
     st.ab_count[b, AB_ON] = patient
     st.ab_count[b, AB_KEEP] = keep
+    own = trip.shape[0] > 0
+    st.ab_count[b, AB_OWN] = own
+    if own:
+        st.ab[b, TRIP, :N] = trip
     for a in (st.qlen, st.head, st.last, st.in_transit):
         a[b] = 0
     st.v[b] = v0
@@ -536,7 +480,7 @@ def load_episode(st, net, b, time, origin, dest, v0, ab_time, ab_who, patient, k
         k, arrived, matched, w = _step(
             0, 0, N, st.v[b], st.qlen[b], st.head[b], st.last[b], st.nxt[b], st.ev_node[b], st.ev_time[b],
             st.ev_dest[b], st.due[b], st.due_bits[b], st.in_transit[b], st.x_count[b], net.tt, net.mask,
-            st.ab[b, GONE], M > 0 or keep)
+            st.ab[b, GONE], M > 0 or keep, own, st.ab[b, TRIP])
         st.ev_ptr[b] = k
         st.waiting[b] = arrived - matched
         st.served[b] = matched
@@ -571,6 +515,9 @@ def due_buckets(st, net, k_intervals, out):
 
 
 # ------------------------------------------------------------------ Python face
+_NO_TRIPS = np.zeros(0, np.int32)  # passengers ride t_ij
+
+
 class BatchSim:
     """B independent episodes of one scenario, advanced decision by decision.
 
@@ -581,7 +528,7 @@ class BatchSim:
     """
 
     def __init__(self, scenario: Scenario, batch_size: int, horizon_s: int, interval_s: int, capacity: int = 0,
-                 queue_weights: np.ndarray | None = None):
+                 queue_weights: np.ndarray | None = None, max_trip_s: int = 0):
         if horizon_s < 1 or interval_s < 1:
             raise ValueError("horizon_s and interval_s must be >= 1")
         self.scenario = scenario
@@ -590,7 +537,7 @@ class BatchSim:
         self.horizon = int(horizon_s)
         self.interval = int(interval_s)
         self.decisions = -(-self.horizon // self.interval)
-        ring = ring_size(scenario.max_travel_time)
+        ring = ring_size(max(scenario.max_travel_time, int(max_trip_s)))  # max_trip_s: own trip times to come
         self.net = Net(
             tt=np.ascontiguousarray(scenario.tt, dtype=np.int64),
             dist=np.ascontiguousarray(scenario.dist, dtype=np.float64),
@@ -625,7 +572,20 @@ class BatchSim:
             raise ValueError("arrival steps must lie in [0, horizon)")
         ab_time, ab_who = deadlines(arrivals, self.horizon)
         load_episode(self.st, self.net, b, arrivals.time, arrivals.origin, arrivals.dest, self.v0, ab_time, ab_who,
-                     arrivals.patience is not None, self.bin_starts is not None)
+                     arrivals.patience is not None, self.bin_starts is not None, self._trip_times(arrivals))
+
+    def _trip_times(self, arrivals: Arrivals) -> np.ndarray:
+        """The passengers' own trip times (int32 steps, each in 1 .. R - 1), or an empty array."""
+        trip = arrivals.trip_time
+        if trip is None:
+            return _NO_TRIPS
+        trip = np.ascontiguousarray(trip, dtype=np.int64)
+        if trip.shape != arrivals.time.shape:
+            raise ValueError("trip_time must be one number per passenger")
+        if trip.size and (trip.min() < 1 or trip.max() > self.net.mask):
+            raise ValueError(f"trip times must lie in [1, {self.net.mask}] steps (the ring of this batch; "
+                             f"build it with max_trip_s >= {int(trip.max())})")
+        return trip.astype(np.int32)
 
     def reset(self, arrivals: list[Arrivals]) -> None:
         if len(arrivals) != self.batch_size:

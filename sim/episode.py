@@ -1,7 +1,7 @@
 """What an episode of :mod:`sim.core` reports, and the checks of its state (conservation, Little's law).
 
 Kept apart from the kernels; :mod:`sim.core` re-exports both names. The
-checks read the state arrays of :class:`sim.core.Batch` and need no numba.
+checks read the state arrays of :class:`sim.state.Batch` and need no numba.
 """
 
 from __future__ import annotations
@@ -9,6 +9,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+from sim.state import AB_KEEP, AB_LEN, AB_NEXT, AB_NODE, AB_WAIT, DEADLINE, GONE
 
 
 @dataclass(frozen=True)
@@ -80,7 +82,6 @@ def passenger_waits(st, b: int) -> np.ndarray:
     """(arrived,) each arrived passenger's wait so far in episode b: the step it stopped waiting at (its
     GONE flag, matched or left; still waiting: the steps recorded) minus its arrival. Valid where the
     episode keeps the flags (patience or time bins)."""
-    from sim.core import GONE
 
     arrived = int(st.ev_ptr[b])
     gone = st.ab[b, GONE, :arrived].astype(np.int64)
@@ -110,18 +111,8 @@ class InvariantError(AssertionError):
 def check_invariants(st, net, b: int, fleet: int) -> None:
     """Conservation of vehicles and passengers, the ring, and Little's law, for episode b.
 
-    ``st``/``net``: the :class:`sim.core.Batch` and :class:`sim.core.Net` of a batch.
+    ``st``/``net``: the :class:`sim.state.Batch` and :class:`sim.state.Net` of a batch.
     """
-    from sim.core import (  # the state's layout (not at the top: core imports this)
-        AB_LEN,
-        AB_NEXT,
-        AB_NODE,
-        AB_WAIT,
-        AB_KEEP,
-        DEADLINE,
-        GONE,
-    )
-
     def fail(msg: str) -> None:
         raise InvariantError(f"episode slot {b}, t={int(st.t[b])}: {msg}")
 

@@ -85,7 +85,7 @@ import numpy as np
 import config as params_mod
 from common import demand_model
 from common.errors import run_main
-from common.io import atomic_outputs, dumps_json, prepare_outputs
+from common.io import atomic_outputs, dumps_json, metric, prepare_outputs
 from common.paths import MODEL_DIR, MODELS_DIR, PAPER_DIR
 from sim import fleets as fleets_mod
 from sim.arrivals import episode_seed_sequence, paper_episode, sample_episode
@@ -230,8 +230,8 @@ def backpressure_readings(scenario: Scenario, fleets: list[int], config: PolicyC
         for fleet in fleets:
             sc = scenario.with_fleet(fleet)
             (res,) = run_episodes(sc, BackPressure(sc, cfg), arrivals, horizon_s, interval_s)
-            fleets_out[str(fleet)] = {"avg_wait_min": _r(res.avg_wait_min), "rebalance_trips": res.rebalance_trips,
-                                      "avg_evmt_per_trip": _r(res.avg_evmt_per_trip)}
+            fleets_out[str(fleet)] = {"avg_wait_min": metric(res.avg_wait_min), "rebalance_trips": res.rebalance_trips,
+                                      "avg_evmt_per_trip": metric(res.avg_evmt_per_trip)}
         out.append({**reading, "fleets": fleets_out})
     return out
 
@@ -246,7 +246,9 @@ def replay_block(replay_runs: list[Run], info: dict, data_source: str | None) ->
     return {
         "data_source": data_source,
         "synthetic": data_source == "sample",
-        **{k: info[k] for k in ("days", "trips_per_day", "window_s", "windows_per_episode", "days_repeat", "trips")},
+        **{k: info[k] for k in ("days", "trips_per_day", "window_s", "windows_per_episode", "days_repeat", "trips",
+                                "trip_time") if k in info},
+        **({"trip_time_s": info["trip_time_s"]} if "trip_time_s" in info else {}),
         "episodes": len(info["episodes"]),
         "episode_days": [e["days"] for e in info["episodes"]],
         "fleets": metrics(replay_runs, {})["fleets"],
@@ -261,11 +263,7 @@ def _ci95(x: np.ndarray) -> list[float] | None:
 
     half = float(student_t.ppf(0.975, len(x) - 1) * x.std(ddof=1) / math.sqrt(len(x)))
     m = float(x.mean())
-    return [_r(m - half), _r(m + half)]
-
-
-def _r(x: float) -> float:
-    return float(round(x, 6))
+    return [metric(m - half), metric(m + half)]
 
 
 def _per_episode(run: Run, base: Run | None) -> dict[str, np.ndarray]:
@@ -292,16 +290,16 @@ PAPER_EPISODE_KEYS = ("arrivals", "avg_wait_min", "total_wait_min", "rebalance_t
 def _paper_episode(res: EpisodeResult, base: EpisodeResult | None) -> dict:
     """The paper's own test episode, with the paper's relative columns against MaxWeight on it."""
     s = res.scalars()
-    out = {k: (_r(float(s[k])) if isinstance(s[k], float) else s[k])
+    out = {k: (metric(float(s[k])) if isinstance(s[k], float) else s[k])
            for k in _with_patience(PAPER_EPISODE_KEYS, [res])}
-    out["rel_cost_wait"] = _r(res.total_wait_s / base.total_wait_s) if base and base.total_wait_s > 0 else None
-    out["rel_evmt"] = _r(res.evmt_miles / base.evmt_miles) if base and base.evmt_miles > 0 else None
+    out["rel_cost_wait"] = metric(res.total_wait_s / base.total_wait_s) if base and base.total_wait_s > 0 else None
+    out["rel_evmt"] = metric(res.evmt_miles / base.evmt_miles) if base and base.evmt_miles > 0 else None
     return out
 
 
 def _means(cols: dict[str, np.ndarray], keys) -> dict:
     """The mean of each column (over episodes, or seeds x episodes); None where a value is not finite."""
-    return {key: _r(float(cols[key].mean())) if np.isfinite(cols[key]).all() else None for key in keys}
+    return {key: metric(float(cols[key].mean())) if np.isfinite(cols[key]).all() else None for key in keys}
 
 
 def by_bin(results: list[EpisodeResult]) -> dict | None:
@@ -311,7 +309,7 @@ def by_bin(results: list[EpisodeResult]) -> dict | None:
         return None
     arrivals = np.mean([r.arrivals_by_bin for r in results], axis=0)
     wait = np.mean([r.avg_wait_by_bin_min for r in results], axis=0)
-    return {"arrivals": [_r(float(x)) for x in arrivals], "avg_wait_min": [_r(float(x)) for x in wait]}
+    return {"arrivals": [metric(float(x)) for x in arrivals], "avg_wait_min": [metric(float(x)) for x in wait]}
 
 
 def _run_metrics(run: Run, base: Run | None) -> tuple[dict, dict[str, np.ndarray]]:
@@ -353,7 +351,7 @@ def _seeded_metrics(runs: list[Run], base: Run | None, base_cols: dict | None) -
         m["by_bin"] = bins
     papers = [pm["paper_episode"] for _, pm, _ in per_seed if "paper_episode" in pm]
     if len(papers) == len(per_seed) and papers:
-        m["paper_episode"] = {k: (None if any(p[k] is None for p in papers) else _r(np.mean([p[k] for p in papers])))
+        m["paper_episode"] = {k: (None if any(p[k] is None for p in papers) else metric(np.mean([p[k] for p in papers])))
                               for k in papers[0]}
     m["seeds"] = seeds
     m["across_seeds"] = across_seeds(stacked, base_cols, [seed for seed, _, _ in per_seed])
@@ -593,7 +591,8 @@ def main(argv: list[str] | None = None) -> None:
     if ev.arrivals == "replay":  # the recorded trips checked before minutes of Poisson episodes
         from sim.replay import evaluation_episodes
 
-        replay_arrivals, replay_info = evaluation_episodes(args.model_dir, scenario, sp.horizon_s, sp.patience_s)
+        replay_arrivals, replay_info = evaluation_episodes(args.model_dir, scenario, sp.horizon_s, sp.patience_s,
+                                                           ev.replay_trip_time)
     prepare_outputs(*output_paths(args.out))  # before minutes of episodes, not after
     t0 = time.perf_counter()
     from sim import fanout

@@ -29,7 +29,10 @@ passengers have no patience (``Arrivals.patience`` None): the recorded trips say
 
 :func:`recorded_trip_times` gives each episode's recorded trip times, aligned with its
 passengers, for serving a passenger in its recorded trip time instead of t_ij = d_ij / speed.
-The simulator core does not consume them yet: they are provided for that, nothing reads them.
+With ``eval.replay_trip_time: recorded`` the evaluation gives them to the passengers
+(``Arrivals.trip_time``), and :mod:`sim.core` lets each ride its recorded duration; empty vehicles
+still take t_ij. The default ``model`` serves every passenger in t_ij, as on the Poisson episodes,
+so that the two rankings differ by the arrivals alone.
 """
 
 from __future__ import annotations
@@ -40,6 +43,7 @@ import numpy as np
 
 from common.demand_model import RecordedTrips
 from common.errors import UserError
+from common.io import metric
 from sim.arrivals import Arrivals
 from sim.scenario import Scenario
 
@@ -147,11 +151,8 @@ def replay_episodes(recorded: RecordedTrips | None, scenario: Scenario, horizon_
 
 def recorded_trip_times(recorded: RecordedTrips | None, horizon_s: int, window_s: int | None = None,
                         held_out_only: bool = True, binned: bool = False) -> list[np.ndarray]:
-    """Each episode's recorded trip times (int64 seconds), aligned with :func:`replay_episodes`' passengers.
-
-    Not consumed by the simulator yet (it serves every passenger in t_ij): provided for the
-    option of serving passengers in their recorded trip time instead.
-    """
+    """Each episode's recorded trip times (int64 seconds), aligned with :func:`replay_episodes`' passengers
+    (``eval.replay_trip_time: recorded`` gives them to the passengers, see the module docstring)."""
     recorded, window_s = _check(recorded, window_s)
     k = windows_per_episode(horizon_s, window_s, binned)
     return [recorded.trip_time_s[_episode_rows(recorded, ep, horizon_s)[0]]
@@ -163,9 +164,11 @@ REPLAY_PATIENCE_SEED = 20_191_216  # the patience stream of replayed episodes (t
 RANKED_BY = ("avg_wait_min", "evmt_miles")
 
 
-def evaluation_episodes(model_dir, scenario: Scenario, horizon_s: int, patience_s: float | None) -> tuple[list, dict]:
+def evaluation_episodes(model_dir, scenario: Scenario, horizon_s: int, patience_s: float | None,
+                        trip_time: str = "model") -> tuple[list, dict]:
     """The evaluation's replay episodes: the held-out days of ``model_dir``'s recorded trips, with an
-    exponential patience of mean ``patience_s`` each when set (a fixed stream per episode)."""
+    exponential patience of mean ``patience_s`` each when set (a fixed stream per episode), and with
+    ``trip_time`` "recorded" (``eval.replay_trip_time``) each passenger's recorded trip time."""
     from common import demand_model
     from sim.arrivals import patience_rng, with_patience
 
@@ -175,6 +178,15 @@ def evaluation_episodes(model_dir, scenario: Scenario, horizon_s: int, patience_
     arrivals, info = replay_episodes(recorded, scenario, horizon_s)
     arrivals = [with_patience(a, patience_s, patience_rng(np.random.SeedSequence([REPLAY_PATIENCE_SEED, e])))
                 for e, a in enumerate(arrivals)]
+    info["trip_time"] = trip_time
+    if trip_time == "recorded":
+        trips = recorded_trip_times(recorded, horizon_s, binned=scenario.n_bins > 1)
+        arrivals = [a._replace(trip_time=s) for a, s in zip(arrivals, trips)]
+        model_tt = np.concatenate([scenario.tt[a.origin, a.dest] for a in arrivals]) if arrivals else np.zeros(0)
+        ridden = np.concatenate(trips) if trips else np.zeros(0)
+        # how the recorded durations compare with t_ij on the same passengers (the report shows it)
+        info["trip_time_s"] = {"recorded_mean": metric(ridden.mean()) if ridden.size else None,
+                               "model_mean": metric(model_tt.mean()) if model_tt.size else None}
     return arrivals, info
 
 
@@ -193,6 +205,6 @@ def rankings(poisson: dict, replayed: dict) -> dict:
         if len(names) >= 3:
             res = kendalltau(a, b)
             if np.isfinite(res.statistic):
-                entry["kendall_tau"], entry["p_value"] = round(float(res.statistic), 6), round(float(res.pvalue), 6)
+                entry["kendall_tau"], entry["p_value"] = metric(res.statistic), metric(res.pvalue)
         out[key] = entry
     return out

@@ -87,8 +87,10 @@ def run_episodes(
 
     With ``queue_weights`` the results also carry the weighted queue area (``weighted_wait_s``).
     """
+    trips = [int(a.trip_time.max()) for a in arrivals if a.trip_time is not None and a.count]
     sim = BatchSim(scenario, len(arrivals), horizon_s, interval_s,
-                   capacity=max([a.count for a in arrivals] + [1]), queue_weights=queue_weights)
+                   capacity=max([a.count for a in arrivals] + [1]), queue_weights=queue_weights,
+                   max_trip_s=max(trips + [0]))
     sim.reset(arrivals)
     if compiled and policy.kernel_code is not None:
         run_compiled(sim, policy, clip=clip)

@@ -108,6 +108,9 @@ class EvalParams(Section):
         "MaxWeight", "BackPressure", "Proportional", "CostSensitive", "None"]
     # Test episodes: drawn from the Poisson model, or the held-out weekdays' recorded trips replayed (sim/replay.py).
     arrivals: Literal["poisson", "replay"] = "poisson"
+    # With replay: how long a replayed passenger rides, t_ij = d_ij / speed as on the Poisson episodes (model),
+    # or its recorded trip time (recorded). Empty vehicles always take t_ij.
+    replay_trip_time: Literal["model", "recorded"] = "model"
 
     @field_validator("fleets", "policies")
     @classmethod

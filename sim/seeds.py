@@ -31,6 +31,8 @@ from __future__ import annotations
 import numpy as np
 from scipy import stats
 
+from common.io import metric
+
 #: The metrics the across-seed statistics are computed for (lower is better for each).
 KEYS = ("total_wait_min", "avg_wait_min", "evmt_miles")
 RESAMPLES = 4000
@@ -43,20 +45,16 @@ def training_seeds(seed: int, count: int) -> list[int]:
     return [seed + i for i in range(count)]
 
 
-def _r(x: float) -> float:
-    return float(round(float(x), 6))
-
-
 def _interval(res) -> list[float] | None:
     lo, hi = res.confidence_interval
-    return None if not (np.isfinite(lo) and np.isfinite(hi)) else [_r(lo), _r(hi)]
+    return None if not (np.isfinite(lo) and np.isfinite(hi)) else [metric(lo), metric(hi)]
 
 
 def ci_seeds(x: np.ndarray) -> list[float] | None:
     """Bootstrap interval of the mean of the seed means (resampling seeds); None for one seed."""
     means = np.asarray(x, float).mean(axis=1)
     if len(means) < 2 or np.ptp(means) == 0:
-        return None if len(means) < 2 else [_r(means[0]), _r(means[0])]
+        return None if len(means) < 2 else [metric(means[0]), metric(means[0])]
     res = stats.bootstrap((means,), np.mean, n_resamples=RESAMPLES, confidence_level=CONFIDENCE,
                           method="percentile", rng=np.random.default_rng(BOOTSTRAP_SEED))
     return _interval(res)
@@ -69,7 +67,7 @@ def ci_seeds_episodes(x: np.ndarray) -> list[float] | None:
     if s * e < 2:
         return None
     if np.ptp(x) == 0:
-        return [_r(x.flat[0]), _r(x.flat[0])]
+        return [metric(x.flat[0]), metric(x.flat[0])]
 
     common = dict(n_resamples=RESAMPLES, confidence_level=CONFIDENCE, method="percentile",
                   rng=np.random.default_rng(BOOTSTRAP_SEED))
@@ -87,7 +85,7 @@ def prob_improvement(x: np.ndarray, y: np.ndarray) -> float:
     """P(X < Y): a random episode's score of a random seed below a random episode's of the baseline."""
     x, y = np.asarray(x, float), np.asarray(y, float)
     per_seed = [stats.mannwhitneyu(y, xs, alternative="two-sided").statistic / (len(xs) * len(y)) for xs in x]
-    return _r(np.mean(per_seed))
+    return metric(np.mean(per_seed))
 
 
 def across_seeds(x: dict[str, np.ndarray], y: dict[str, np.ndarray] | None, seeds: list[int]) -> dict:
@@ -99,15 +97,15 @@ def across_seeds(x: dict[str, np.ndarray], y: dict[str, np.ndarray] | None, seed
         out["prob_improvement"], out["vs_baseline"] = {}, {}
     for key in KEYS:
         m = np.asarray(x[key], float)
-        out["mean"][key] = _r(m.mean())
+        out["mean"][key] = metric(m.mean())
         out["ci95_seeds"][key] = ci_seeds(m)
         out["ci95_seeds_episodes"][key] = ci_seeds_episodes(m)
-        out["iqm"][key] = _r(stats.trim_mean(m.ravel(), 0.25))
+        out["iqm"][key] = metric(stats.trim_mean(m.ravel(), 0.25))
         if y is not None:
             base = np.asarray(y[key], float)
             d = m - base[None, :]
             out["prob_improvement"][key] = prob_improvement(m, base)
-            out["vs_baseline"][key] = {"mean": _r(d.mean()), "ci95": ci_seeds_episodes(d)}
+            out["vs_baseline"][key] = {"mean": metric(d.mean()), "ci95": ci_seeds_episodes(d)}
     if y is not None:
         below = [(out["vs_baseline"][k]["ci95"] or [0.0, 0.0])[1] < 0 for k in ("total_wait_min", "evmt_miles")]
         out["beats_baseline"] = {"total_wait_min": below[0], "evmt_miles": below[1], "both": all(below)}

@@ -21,7 +21,8 @@ from sim.arrivals import (
     sample_arrivals,
     sample_episode,
 )
-from sim.core import AB_LEN, AB_NODE, AB_WAIT, GONE, BatchSim, InvariantError
+from sim.core import BatchSim, InvariantError
+from sim.state import AB_LEN, AB_NODE, AB_WAIT, GONE
 from sim.policies import PolicyConfig
 from sim.policies.maxweight import MaxWeight
 from sim.reference import run_reference

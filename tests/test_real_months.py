@@ -157,3 +157,16 @@ def test_a_real_month_replays_its_held_out_days_through_every_benchmark(months):
         expected = sum(sum(per_day[d] for d in days) for days in rep["episode_days"]) / rep["episodes"]
         assert by_policy["None"]["arrivals"] == pytest.approx(expected)
         assert sorted(rep["rankings"][fleet]["avg_wait_min"]["replay"]) == sorted(by_policy)
+    assert rep["trip_time"] == "model" and "trip_time_s" not in rep
+    # The same passengers riding their recorded trip times: the same arrivals and the miles of the
+    # same pairs (occupied miles count the pair's distance). The month's sample is too thin for waits.
+    raw["eval"]["replay_trip_time"] = "recorded"
+    (months.root / "params.yaml").write_text(yaml.safe_dump(raw, sort_keys=False))
+    months.stage("sim.evaluate")
+    own = months.json("results/evaluate/metrics.json")["replay"]
+    assert own["trip_time"] == "recorded" and own["days"] == rep["days"]
+    ride = own["trip_time_s"]
+    assert ride["recorded_mean"] > 0 and ride["model_mean"] > 0 and ride["recorded_mean"] != ride["model_mean"]
+    for fleet, by_policy in own["fleets"].items():
+        none, none0 = by_policy["None"], rep["fleets"][fleet]["None"]
+        assert none["arrivals"] == none0["arrivals"] and none["occupied_miles"] == none0["occupied_miles"]
