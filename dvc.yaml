@@ -226,6 +226,7 @@ stages:
       - sim/arrivals.py
       - sim/core.py
       - sim/state.py
+      - sim/numba_cache.py
       - sim/episode.py
       - sim/runner.py
       - sim/scenario.py
@@ -289,6 +290,7 @@ stages:
       - sim/arrivals.py
       - sim/core.py
       - sim/state.py
+      - sim/numba_cache.py
       - sim/episode.py
       - sim/runner.py
       - sim/scenario.py
@@ -349,6 +351,7 @@ stages:
       - sim/arrivals.py
       - sim/core.py
       - sim/state.py
+      - sim/numba_cache.py
       - sim/episode.py
       - sim/runner.py
       - sim/scenario.py
@@ -417,6 +420,7 @@ stages:
       - sim/arrivals.py
       - sim/core.py
       - sim/state.py
+      - sim/numba_cache.py
       - sim/episode.py
       - sim/runner.py
       - sim/scenario.py

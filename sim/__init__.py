@@ -13,6 +13,17 @@ a directory named after the sizes and modification times of the sources in
 metadata is read, not contents, so importing :mod:`sim` reads no file a stage
 does not declare. numba reads the variable when it is first imported; if it
 already was, its config is updated instead.
+
+Copies of the project (``dvc exp run --temp``, DVC's queued experiments, other
+clones, the tests' throw-away workspaces) each compile the kernels afresh (about
+a minute), because numba keys its cache by each source file's absolute path. With
+``RIDEHAIL_NUMBA_CACHE`` set to a directory, the cache is ``<dir>/numba-<hash>``
+instead, the same hash of sizes and modification times (which ``cp -p``, ``git
+worktree`` checkouts of one commit don't share, but copies made with
+``shutil.copy2`` do), and files are keyed by their path inside the project
+(:class:`sim.numba_cache.ProjectRelativeLocator`): copies with the same sources
+share one compiled set. Other hashes' directories are left in place there (another
+copy may be using them).
 """
 
 from __future__ import annotations
@@ -24,6 +35,10 @@ import sys
 from pathlib import Path
 
 
+SHARED_CACHE_ENV = "RIDEHAIL_NUMBA_CACHE"  # a directory shared by copies of the project (see above)
+_LOCATOR = "sim.numba_cache.ProjectRelativeLocator"
+
+
 def _configure_numba_cache() -> None:
     if os.environ.get("NUMBA_CACHE_DIR"):
         return
@@ -32,20 +47,23 @@ def _configure_numba_cache() -> None:
     for path in sorted(root.rglob("*.py")):
         st = path.stat()
         h.update(f"{path.relative_to(root)}:{st.st_size}:{st.st_mtime_ns};".encode())
-    base = root / "__pycache__"
+    shared = os.environ.get(SHARED_CACHE_ENV)
+    base = Path(shared) if shared else root / "__pycache__"
     cache = base / f"numba-{h.hexdigest()[:16]}"
     try:
         cache.mkdir(parents=True, exist_ok=True)
-        for old in base.glob("numba-*"):
+        for old in () if shared else base.glob("numba-*"):
             if old != cache:
                 shutil.rmtree(old, ignore_errors=True)
     except OSError:  # read-only checkout: compile without a cache
         return
+    settings = {"CACHE_DIR": str(cache), **({"CACHE_LOCATOR_CLASSES": _LOCATOR} if shared else {})}
     numba = sys.modules.get("numba")
-    if numba is not None:
-        numba.config.CACHE_DIR = str(cache)
-    else:
-        os.environ["NUMBA_CACHE_DIR"] = str(cache)
+    for key, value in settings.items():
+        if numba is not None:
+            setattr(numba.config, key, value)
+        else:
+            os.environ[f"NUMBA_{key}"] = value
 
 
 _configure_numba_cache()

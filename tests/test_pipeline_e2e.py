@@ -252,12 +252,14 @@ def test_a_fleet_relative_to_the_fluid_bound_runs_through_train_and_evaluate(ful
 
 
 def test_replay_of_the_recorded_trips_reruns_only_the_evaluation(full):
-    out = dvc("exp", "run", "-S", "eval.arrivals=replay", cwd=full).stdout
+    # with their recorded trip times too (the default, t_ij, runs on a real month in test_real_months.py)
+    out = dvc("exp", "run", "-S", "eval.arrivals=replay", "-S", "eval.replay_trip_time=recorded", cwd=full).stdout
     ran = {line.split("'")[1] for line in out.splitlines() if line.startswith("Running stage")}
     assert ran == {"evaluate", "report_results"}, out
     met = json.loads((full / "results/evaluate/metrics.json").read_text())
     rep = met["replay"]
     assert rep["synthetic"] is True and rep["episodes"] == len(rep["days"]) > 0
+    assert rep["trip_time"] == "recorded" and rep["trip_time_s"]["recorded_mean"] > 0
     for fleet in met["fleets"]:
         assert set(rep["fleets"][fleet]) == set(met["fleets"][fleet])  # every policy, PPO included
         assert len(rep["fleets"][fleet]["PPO"]["seeds"]) == 2
@@ -265,37 +267,39 @@ def test_replay_of_the_recorded_trips_reruns_only_the_evaluation(full):
         assert sorted(ranks["poisson"]) == sorted(ranks["replay"]) == sorted(met["fleets"][fleet])
     html = (full / "reports/results.html").read_text()
     assert "Recorded trips against the Poisson model" in html and "these recorded trips are synthetic" in html
+    assert "Each replayed passenger rides its recorded trip time" in html
 
 
 def test_hourly_bins_run_through_the_pipeline(tmp_path_factory):
-    """demand.bins hourly from 06:00 to 22:00: clean keeps the span, fit tests every zone and bin,
-    demand writes one rate matrix per bin and their mean, and the fits report shows the day; PPO
-    trains and every policy is evaluated over the 16-hour episode, with waits per bin of arrival."""
+    """demand.bins hourly over the morning rise, 06:00 to 10:00: clean keeps the span, fit tests every
+    zone and bin, demand writes one rate matrix per bin and their mean, and the fits report shows the
+    day; PPO trains and every policy is evaluated over the 4-hour episode, with waits per bin of
+    arrival. (Four bins run every multi-bin path; the whole 16-hour day took 2.5 min of the suite.)"""
     from common import demand_model
 
-    day = {"demand.bins": "06:00..22:00/60m", "sim.horizon_s": 16 * 3600, "ppo.seeds": 1,
+    day = {"demand.bins": "06:00..10:00/60m", "sim.horizon_s": 4 * 3600, "ppo.seeds": 1,
            "ppo.sweep.alphas": [10.0]}
     root = make_workspace(tmp_path_factory.mktemp("hourly"), {**SMALL, **day})
     dvc("repro", cwd=root)
     funnel = json.loads((root / "results/clean/funnel.json").read_text())
-    assert funnel["window"] == ["06:00", "22:00"] and len(funnel["bins"]) == 16
+    assert funnel["window"] == ["06:00", "10:00"] and len(funnel["bins"]) == 4
     bins = pl.read_csv(root / "results/fit/bins.csv")
-    assert bins.height == 64 * 16 and bins["start"].unique().len() == 16
+    assert bins.height == 64 * 4 and bins["start"].unique().len() == 4
     model = demand_model.read(root / "data/model")
-    assert model.n_bins == 16 and model.span_s == 16 * 3600 and model.bins[0] == (6 * 3600, 7 * 3600)
+    assert model.n_bins == 4 and model.span_s == 4 * 3600 and model.bins[0] == (6 * 3600, 7 * 3600)
     np.testing.assert_allclose(model.rate, demand_model.mean_rate(model.bins, model.bin_rates), rtol=1e-12)
-    assert len(model.info["expected_arrivals_per_bin"]) == 16
-    assert demand_model.read_recorded(root / "data/model").window_s == 16 * 3600
+    assert len(model.info["expected_arrivals_per_bin"]) == 4
+    assert demand_model.read_recorded(root / "data/model").window_s == 4 * 3600
     html = (root / "reports/fits.html").read_text()
     assert "Time bins: the day's demand and per-bin fits" in html and "hour-of-day profile measured" in html
     met = json.loads((root / "results/evaluate/metrics.json").read_text())
-    assert met["settings"]["horizon_s"] == 16 * 3600 and len(met["settings"]["fluid_bound"]["bins"]) == 16
+    assert met["settings"]["horizon_s"] == 4 * 3600 and len(met["settings"]["fluid_bound"]["bins"]) == 4
     for fleet in met["fleets"].values():
         for name in ("PPO", "MaxWeight", "None"):
             by_bin = fleet[name]["by_bin"]
-            assert len(by_bin["avg_wait_min"]) == 16, name
+            assert len(by_bin["avg_wait_min"]) == 4, name
             # every passenger arrives in one bin: the bins' arrivals add up to the episode's
             assert sum(by_bin["arrivals"]) == pytest.approx(fleet[name]["arrivals"]), name
     settings = json.loads(next((root / "models/ppo").glob("fleet_*/seed_0/summary.json")).read_text())
-    assert settings["state"]["decisions"] == 2 * 2 * 576  # smoke: 2 iterations of 2 episodes of 576 decisions
+    assert settings["state"]["decisions"] == 2 * 2 * 144  # smoke: 2 iterations of 2 episodes of 144 decisions
     assert "up to date" in dvc("status", cwd=root).stdout
