@@ -85,14 +85,8 @@ class Agent(nn.Module):
     def value(self, obs: torch.Tensor) -> torch.Tensor:
         return self.critic(obs).squeeze(-1)
 
-    def act(self, obs: torch.Tensor, action: torch.Tensor | None = None, generator: torch.Generator | None = None,
-            entropy_grad: bool = True):
-        """(action, log-prob, entropy, value); samples when ``action`` is None.
-
-        ``entropy_grad=False`` computes the entropy outside the autograd graph: a loss that weighs it
-        by 0 then gets the same gradients (bit for bit) without the backward pass through
-        n * (k + 1) products per row, a sixth of a gradient step at 64 zones.
-        """
+    def act(self, obs: torch.Tensor, action: torch.Tensor | None = None, generator: torch.Generator | None = None):
+        """(action, log-prob, entropy, value); samples when ``action`` is None."""
         logits = self.logits(obs)
         logp_all = torch.log_softmax(logits, dim=-1)
         if action is None:
@@ -100,8 +94,7 @@ class Agent(nn.Module):
             cdf = logp_all.exp().cumsum(-1)
             action = torch.searchsorted(cdf, u.unsqueeze(-1)).squeeze(-1).clamp_(max=self.n_choices - 1)
         logp = logp_all.gather(-1, action.unsqueeze(-1)).squeeze(-1).sum(-1)
-        with torch.set_grad_enabled(entropy_grad and torch.is_grad_enabled()):
-            entropy = -(logp_all.exp() * logp_all).sum(-1).sum(-1)
+        entropy = -(logp_all.exp() * logp_all).sum(-1).sum(-1)
         return action, logp, entropy, self.value(obs)
 
     def greedy(self, obs: torch.Tensor) -> torch.Tensor:

@@ -386,7 +386,7 @@ def train(
             perm = torch.randperm(T * B, generator=gen)
             for lo in range(0, T * B, config.minibatch):
                 mb = perm[lo : lo + config.minibatch].to(device)
-                _, new_logp, entropy, new_v = learner.act(b_obs[mb], b_act[mb], entropy_grad=config.ent_coef != 0)
+                _, new_logp, entropy, new_v = learner.act(b_obs[mb], b_act[mb])
                 log_ratio = new_logp - b_logp[mb]
                 ratio = log_ratio.exp()
                 mb_adv = b_adv[mb]
