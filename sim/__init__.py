@@ -14,13 +14,13 @@ metadata is read, not contents, so importing :mod:`sim` reads no file a stage
 does not declare. numba reads the variable when it is first imported; if it
 already was, its config is updated instead.
 
-Copies of the project (``dvc exp run --temp``, DVC's queued experiments, other
-clones, the tests' throw-away workspaces) each compile the kernels afresh (about
-a minute), because numba keys its cache by each source file's absolute path. With
-``RIDEHAIL_NUMBA_CACHE`` set to a directory, the cache is ``<dir>/numba-<hash>``
-instead, the same hash of sizes and modification times (which ``cp -p``, ``git
-worktree`` checkouts of one commit don't share, but copies made with
-``shutil.copy2`` do), and files are keyed by their path inside the project
+Copies of the project (the tests' throw-away workspaces, a copy made for an
+experiment) each compile the kernels afresh (about a minute), because numba keys
+its cache by each source file's absolute path. With ``RIDEHAIL_NUMBA_CACHE`` set to
+a directory, the cache is ``<dir>/numba-<hash>`` instead, the same hash of sizes
+and modification times (so copies that keep modification times share it:
+``cp -p``, ``rsync -a``, ``shutil.copy2``; a fresh checkout does not), and files are
+keyed by their path inside the project
 (:class:`sim.numba_cache.ProjectRelativeLocator`): copies with the same sources
 share one compiled set. Other hashes' directories are left in place there (another
 copy may be using them).
