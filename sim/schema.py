@@ -121,6 +121,13 @@ class EvalParams(Section):
             raise ValueError(f"duplicate entries in {v}")
         return v
 
+    @model_validator(mode="after")
+    def _recorded_times_need_replay(self) -> "EvalParams":
+        if self.replay_trip_time == "recorded" and self.arrivals != "replay":
+            raise ValueError("eval.replay_trip_time: recorded needs eval.arrivals: replay (Poisson passengers "
+                             "have no recorded trip time)")
+        return self
+
 
 # ---------------------------------------------------------------------------- ray
 class RayParams(Section):

@@ -115,7 +115,13 @@ def test_replay_trip_time_is_a_one_line_error_naming_the_key():
     from common.errors import UserError
     from tests.test_params import with_change
 
-    assert params.validate(with_change("eval.replay_trip_time", "recorded")).eval.replay_trip_time == "recorded"
+    raw = with_change("eval.arrivals", "replay")
+    raw["eval"]["replay_trip_time"] = "recorded"
+    assert params.validate(raw).eval.replay_trip_time == "recorded"
     with pytest.raises(UserError, match="'eval.replay_trip_time'") as ei:
         params.validate(with_change("eval.replay_trip_time", "observed"))
+    assert "\n" not in str(ei.value)
+    # on Poisson episodes it would do nothing, so it is refused
+    with pytest.raises(UserError, match="eval.replay_trip_time: recorded needs eval.arrivals: replay") as ei:
+        params.validate(with_change("eval.replay_trip_time", "recorded"))
     assert "\n" not in str(ei.value)
