@@ -142,6 +142,13 @@ def _send_at(due, due_bits, in_transit, count, mask, arrive, i, j, a):
 
 
 @numba.njit(**_INLINE)
+def _send_passenger(due, due_bits, in_transit, x_count, tt, mask, t, i, j, own, trip, k):
+    """Passenger k leaves node i at step t for node j: t_ij later, or ``trip[k]`` later with ``own``."""
+    ride = trip[_U(k)] if own else tt[_U(i), _U(j)]
+    _send_at(due, due_bits, in_transit, x_count, mask, t + ride, i, j, 1)
+
+
+@numba.njit(**_INLINE)
 def _match(i, t, v, qlen, head, nxt, ev_time, ev_dest, due, due_bits, in_transit, x_count, tt, mask, gone, lazy,
            own, trip):
     """Match x_i = min(p_i, v_i) waiting passengers of node i at step t, oldest first: returns (x, waits).
@@ -160,10 +167,7 @@ def _match(i, t, v, qlen, head, nxt, ev_time, ev_dest, due, due_bits, in_transit
             gone[_U(q)] = t + 1
         uq = _U(q)
         w += t - ev_time[uq]
-        if own:
-            _send_at(due, due_bits, in_transit, x_count, mask, t + trip[uq], i, ev_dest[uq], 1)
-        else:
-            _send(due, due_bits, in_transit, x_count, tt, mask, t, i, ev_dest[uq], 1)
+        _send_passenger(due, due_bits, in_transit, x_count, tt, mask, t, i, ev_dest[uq], own, trip, q)
         q = nxt[uq]
     head[ui] = q
     qlen[ui] -= x
@@ -202,10 +206,7 @@ def _step(t, k, end, v, qlen, head, last, nxt, ev_node, ev_time, ev_dest, due, d
         ui = _U(i)
         arrived += 1
         if v[ui] > 0 and qlen[ui] == 0:  # the usual case: a vehicle is idle here, leave at once (wait 0)
-            if own:
-                _send_at(due, due_bits, in_transit, x_count, mask, t + trip[uk], i, ev_dest[uk], 1)
-            else:
-                _send(due, due_bits, in_transit, x_count, tt, mask, t, i, ev_dest[uk], 1)
+            _send_passenger(due, due_bits, in_transit, x_count, tt, mask, t, i, ev_dest[uk], own, trip, k)
             v[ui] -= 1
             matched += 1
             if lazy:

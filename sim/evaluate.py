@@ -247,7 +247,7 @@ def replay_block(replay_runs: list[Run], info: dict, data_source: str | None) ->
         "data_source": data_source,
         "synthetic": data_source == "sample",
         **{k: info[k] for k in ("days", "trips_per_day", "window_s", "windows_per_episode", "days_repeat", "trips",
-                                "trip_time") if k in info},
+                                "trip_time")},
         **({"trip_time_s": info["trip_time_s"]} if "trip_time_s" in info else {}),
         "episodes": len(info["episodes"]),
         "episode_days": [e["days"] for e in info["episodes"]],
