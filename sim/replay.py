@@ -27,10 +27,8 @@ seconds (all of them when T is the span). One episode per replayed day, as above
 Every policy sees the same passengers on the same episode, as with the Poisson episodes. The
 passengers have no patience (``Arrivals.patience`` None): the recorded trips say nothing of it.
 
-:func:`recorded_trip_times` gives each episode's recorded trip times, aligned with its
-passengers, for serving a passenger in its recorded trip time instead of t_ij = d_ij / speed.
-With ``eval.replay_trip_time: recorded`` the evaluation gives them to the passengers
-(``Arrivals.trip_time``), and :mod:`sim.core` lets each ride its recorded duration; empty vehicles
+With ``trip_times=True`` (``eval.replay_trip_time: recorded``) each passenger also carries its
+recorded trip time (``Arrivals.trip_time``, instead of riding t_ij = d_ij / speed), and :mod:`sim.core` lets each ride its recorded duration; empty vehicles
 still take t_ij. The default ``model`` serves every passenger in t_ij, as on the Poisson episodes,
 so that the two rankings differ by the arrivals alone.
 """
@@ -115,13 +113,14 @@ def zone_index(scenario: Scenario, location_ids: np.ndarray, column: str) -> np.
 
 
 def replay_episodes(recorded: RecordedTrips | None, scenario: Scenario, horizon_s: int, window_s: int | None = None,
-                    held_out_only: bool = True) -> tuple[list[Arrivals], dict]:
+                    held_out_only: bool = True, trip_times: bool = False) -> tuple[list[Arrivals], dict]:
     """The test episodes of ``horizon_s`` steps replayed from ``recorded`` (see the module docstring).
 
     ``window_s`` defaults to the recorded window (model.json's ``window_s``); given, it must equal
     it. ``held_out_only=False`` replays every day of the split, fit days included. Returns the
     episodes (one per replayed day, in order) and ``info``: the days, the trips of each episode
-    and whether days repeat within an episode.
+    and whether days repeat within an episode. ``trip_times``: each passenger carries its recorded
+    trip time (int64 seconds).
     """
     recorded, window_s = _check(recorded, window_s)
     k = windows_per_episode(horizon_s, window_s, scenario.n_bins > 1)
@@ -132,7 +131,8 @@ def replay_episodes(recorded: RecordedTrips | None, scenario: Scenario, horizon_
     for ep_days in episode_days(days, k):
         rows, position = _episode_rows(recorded, ep_days, horizon_s)
         time = (position * window_s + recorded.second[rows]).astype(np.int32)
-        episodes.append(Arrivals(time=time, origin=origin[rows], dest=dest[rows]))
+        episodes.append(Arrivals(time=time, origin=origin[rows], dest=dest[rows],
+                                 trip_time=recorded.trip_time_s[rows] if trip_times else None))
         described.append({"days": [d.isoformat() for d in ep_days], "trips": len(rows)})
     info = {
         "arrivals": "replay",
@@ -147,16 +147,6 @@ def replay_episodes(recorded: RecordedTrips | None, scenario: Scenario, horizon_
         "trips": sum(e["trips"] for e in described),
     }
     return episodes, info
-
-
-def recorded_trip_times(recorded: RecordedTrips | None, horizon_s: int, window_s: int | None = None,
-                        held_out_only: bool = True, binned: bool = False) -> list[np.ndarray]:
-    """Each episode's recorded trip times (int64 seconds), aligned with :func:`replay_episodes`' passengers
-    (``eval.replay_trip_time: recorded`` gives them to the passengers, see the module docstring)."""
-    recorded, window_s = _check(recorded, window_s)
-    k = windows_per_episode(horizon_s, window_s, binned)
-    return [recorded.trip_time_s[_episode_rows(recorded, ep, horizon_s)[0]]
-            for ep in episode_days(_replayed(recorded, held_out_only), k)]
 
 
 # ------------------------------------------------------------------ evaluation
@@ -175,15 +165,13 @@ def evaluation_episodes(model_dir, scenario: Scenario, horizon_s: int, patience_
     recorded = demand_model.read_recorded(model_dir)
     if recorded is None:
         raise UserError(f"eval.arrivals: replay, but {model_dir} has no recorded trips (rerun the demand stage)")
-    arrivals, info = replay_episodes(recorded, scenario, horizon_s)
+    arrivals, info = replay_episodes(recorded, scenario, horizon_s, trip_times=trip_time == "recorded")
     arrivals = [with_patience(a, patience_s, patience_rng(np.random.SeedSequence([REPLAY_PATIENCE_SEED, e])))
                 for e, a in enumerate(arrivals)]
     info["trip_time"] = trip_time
     if trip_time == "recorded":
-        trips = recorded_trip_times(recorded, horizon_s, binned=scenario.n_bins > 1)
-        arrivals = [a._replace(trip_time=s) for a, s in zip(arrivals, trips)]
         model_tt = np.concatenate([scenario.tt[a.origin, a.dest] for a in arrivals]) if arrivals else np.zeros(0)
-        ridden = np.concatenate(trips) if trips else np.zeros(0)
+        ridden = np.concatenate([a.trip_time for a in arrivals]) if arrivals else np.zeros(0)
         # how the recorded durations compare with t_ij on the same passengers (the report shows it)
         info["trip_time_s"] = {"recorded_mean": metric(ridden.mean()) if ridden.size else None,
                                "model_mean": metric(model_tt.mean()) if model_tt.size else None}

@@ -26,7 +26,7 @@ from common.demand_model import RecordedTrips
 from common.errors import UserError
 from pipeline.demand import recorded_trips
 from pipeline.holdout import split_days
-from sim.replay import recorded_trip_times, replay_episodes
+from sim.replay import replay_episodes
 from sim.scenario import Scenario
 from tests.helpers import REPO, requires_real
 
@@ -75,8 +75,9 @@ def test_known_answer_two_zones_three_held_out_days():
         ["2019-12-03", "2019-12-04"], ["2019-12-04", "2019-12-05"], ["2019-12-05", "2019-12-03"]]
     assert [e["trips"] for e in info["episodes"]] == [4, 2, 4] and info["trips"] == 10
     assert info["days_repeat"] is False and info["windows_per_episode"] == 2 and info["trips_per_day"] == [3, 1, 1]
-    times = recorded_trip_times(recorded(), 200)
-    assert [t.tolist() for t in times] == [[30, 41, 40, 60], [60, 70], [70, 30, 41, 40]]
+    own, _ = replay_episodes(recorded(), scenario(), horizon_s=200, window_s=100, trip_times=True)
+    assert [a.trip_time.tolist() for a in own] == [[30, 41, 40, 60], [60, 70], [70, 30, 41, 40]]
+    assert [as_lists(a) for a in own] == [as_lists(a) for a in eps]
 
 
 def test_zone_order_is_the_scenarios_and_fit_days_join_on_request():
@@ -287,5 +288,5 @@ def test_a_real_month_gives_recorded_trips_and_replay_episodes(tmp_path):
     assert demand_model.read_recorded(root / "data" / "model_alt").count == rec.count
     eps, info = replay_episodes(rec, Scenario.from_model(demand_model.read(model_dir)), 36_000)
     assert len(eps) == 11 and info["days_repeat"] is False and info["trips"] == 10 * int(rec.held_out.sum())
-    times = recorded_trip_times(rec, 36_000)
-    assert [len(t) for t in times] == [a.count for a in eps] and all((t >= 60).all() for t in times)
+    own, _ = replay_episodes(rec, Scenario.from_model(demand_model.read(model_dir)), 36_000, trip_times=True)
+    assert [len(a.trip_time) for a in own] == [a.count for a in eps] and all((a.trip_time >= 60).all() for a in own)
