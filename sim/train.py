@@ -36,7 +36,7 @@ resolved settings are written beside the model (``config.json``) and logged
 with DVCLive as params. Profiles: ``paper`` is the paper's Table 3 (2,000
 iterations of about 4,000 decisions, rounded to 11 whole episodes = 3,960; 30
 epochs; minibatch 128; Adam 3e-4; gamma 0.99; 2 x 256 tanh); ``default`` is
-sized for a whole ``dvc repro`` within 30 minutes on 2 cores (about 8 minutes
+sized for a whole ``dvc repro`` within 30 minutes on 2 cores (about 4.5 minutes
 per policy, two trained at a time); ``smoke`` is for tests.
 
 Stage ``train`` (``python -m sim.train``): ``ppo.seeds`` policies per fleet in
@@ -85,9 +85,12 @@ PROFILES: dict[str, dict] = {
     # The paper's Table 3: 2,000 iterations of ~4,000 decisions (11 whole episodes), 30 epochs, minibatch 128.
     "paper": dict(iterations=2000, episodes_per_iteration=11, epochs=30, minibatch=128, lr=3e-4,
                   checkpoint_every=20),
-    # ~8 minutes per policy on one core (1.15M decisions): fewer epochs with a larger step learn
-    # more per second of CPU than the paper's 30 epochs at 3e-4.
-    "default": dict(iterations=400, episodes_per_iteration=8, epochs=4, minibatch=256, lr=1e-3,
+    # ~4.5 minutes per policy on one core (1.15M decisions): fewer epochs with a larger step learn
+    # more per second of CPU than the paper's 30 epochs at 3e-4. Two epochs, not four: the update was
+    # 57% of an iteration, and at fleet 1,000 (alpha 10, seeds 0 and 1) two epochs gave test waits
+    # 0.475 / 0.432 min for 12,653 / 12,129 mi in 270 s, where four gave 0.533 / 0.493 min for
+    # 13,322 / 13,439 mi in 440 s (linear lr annealing on top: 0.394 / 0.585 min, not adopted).
+    "default": dict(iterations=400, episodes_per_iteration=8, epochs=2, minibatch=256, lr=1e-3,
                     checkpoint_every=10),
     # For tests: seconds, not minutes.
     "smoke": dict(iterations=2, episodes_per_iteration=2, epochs=1, minibatch=128, lr=1e-3, hidden=32,
