@@ -1,7 +1,7 @@
 profile: default
 iterations: 400
 episodes_per_iteration: 8
-epochs: 4
+epochs: 2
 minibatch: 256
 lr: 0.001
 anneal_lr: false
