@@ -87,7 +87,7 @@ eval:
   replay_trip_time: model          # with replay: model (passengers ride t_ij = d_ij / speed) | recorded (their recorded trip times)
 
 ppo:
-  profile: default                 # default (~4.5 min per policy) | paper (the paper's Table 3) | smoke (tests)
+  profile: default                 # default (~9 min per policy; 800 iterations, the sweep 400) | paper (the paper's Table 3) | smoke (tests)
   iterations: null                 # null keeps the profile's value; e.g. -S ppo.iterations=500
   episodes_per_iteration: null     # each iteration runs this many whole 10-hour episodes (360 decisions each)
   epochs: null
@@ -100,7 +100,7 @@ ppo:
   sweep:                           # the paper's trade-off: one PPO policy per alpha at one fleet size
     alphas: [0.01, 0.1, 1, 10, 100, 1000]
     fleet: null                    # null: the first of eval.fleets (vehicles, or e.g. "1.25x")
-    iterations: null               # null keeps the profile's value (the main policies' budget, so alpha = 10 is the train stage's first seed)
+    iterations: null               # null: the profile's sweep budget (default: 400, half the main policies' 800; paper and smoke: their own)
     seeds: 1                       # training seeds per alpha (one: six alphas at three seeds would not fit the 30-minute budget)
 
 ray:                               # fan-out of training runs and evaluations as Ray tasks (sim/fanout.py)

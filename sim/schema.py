@@ -143,9 +143,9 @@ class RayParams(Section):
 class SweepParams(Section):
     alphas: list[NonNegFloat] = [0.01, 0.1, 1.0, 10.0, 100.0, 1000.0]
     fleet: Fleet | None = None         # None: the first of eval.fleets (vehicles, or e.g. "1.25x")
-    iterations: PosInt | None = None   # None: the profile's
-    # Training seeds per alpha: one by default (the sweep's six policies already take about half of
-    # the 30-minute budget); the train stage's policies get ``ppo.seeds``.
+    iterations: PosInt | None = None   # None: the profile's sweep budget (sim.train.SWEEP_ITERATIONS)
+    # Training seeds per alpha: one by default (the sweep's six policies already take about a third
+    # of the default run); the train stage's policies get ``ppo.seeds``.
     seeds: Annotated[int, Field(ge=1, le=100)] = 1
 
     @field_validator("alphas")

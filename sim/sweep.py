@@ -3,7 +3,8 @@
 Trains ``ppo.sweep.seeds`` PPO policies per alpha in ``ppo.sweep.alphas`` at fleet
 ``ppo.sweep.fleet`` (by default the first of ``eval.fleets``, so a relative fleet such as
 ``"1.25x"`` on the whole network is swept too; training seeds ``seed``, ``seed + 1``, ...; Ray tasks, ``ray.workers`` at a
-time; the ``ppo`` profile with ``ppo.sweep.iterations``), into
+time; the ``ppo`` profile with :func:`sim.train.sweep_iterations`: ``ppo.sweep.iterations``,
+else the profile's sweep budget, 400 for the default profile), into
 ``models/sweep/alpha_<a>/fleet_<m>/seed_<s>/``, then evaluates each beside MaxWeight
 on the test episodes of the ``eval`` section (the same passengers as the
 ``evaluate`` stage). Writes ``results/sweep/metrics.json``:
@@ -12,8 +13,9 @@ on the test episodes of the ``eval`` section (the same passengers as the
 (the DVC metric): per alpha the average wait, EVMT and both ratios to MaxWeight.
 
 One seed per alpha by default, where the train stage uses ``ppo.seeds`` (3): six alphas at three
-seeds would take the whole 30-minute budget alone. With its default settings the sweep's
-alpha = 10 policy is the train stage's first seed, bit for bit.
+seeds would take more than the whole train stage. With the default profile the sweep's policies
+train 400 iterations, half the train stage's 800, so its alpha = 10 policy is not the train stage's
+first seed (with ``ppo.sweep.iterations`` equal to the main budget it is, bit for bit).
 
 It reads ``ppo.sweep`` rather than the top-level ``alpha``, so
 ``dvc exp run -S alpha=100`` does not rerun it.
@@ -47,18 +49,19 @@ def main() -> None:
     from sim.policies.ppo import PPO, run_dir
     from sim.scenario import load_model_dir
     from sim.seeds import training_seeds
-    from sim.train import run_jobs
+    from sim.train import run_jobs, sweep_iterations
 
     params = params_mod.load()
     sw = params.ppo.sweep
     prepare_outputs(OUT, SUMMARY)
     t0 = time.perf_counter()
     seeds = training_seeds(params.seed, sw.seeds)
+    iterations = sweep_iterations(params.ppo)
     spec = params.sweep_fleet
     scenario = load_model_dir(MODEL_DIR)  # for the fleet's size now, and for the evaluation after training
     fleet = fleets.resolve([spec], scenario, params.sim.horizon_s)[spec]
     jobs = [{"params_file": "params.yaml", "model_dir": str(MODEL_DIR), "fleet": fleet, "fleet_spec": spec,
-             "alpha": a, "seed": s, "out": str(run_dir(alpha_dir(a), fleet, s)), "iterations": sw.iterations}
+             "alpha": a, "seed": s, "out": str(run_dir(alpha_dir(a), fleet, s)), "iterations": iterations}
             for a in sw.alphas for s in seeds]
     fan = dict(workers=params.ray.workers, address=params.ray.address)
     with fanout.session(**fan):
@@ -76,7 +79,7 @@ def main() -> None:
                         params.sim.rebalance_interval, due_intervals=params.sim.obs_due_intervals,
                         log=lambda m: print(m, file=sys.stderr), patience_s=params.sim.patience_s, **fan)
     settings = {"episodes": ev.episodes, "seed": ev.seed, "profile": params.ppo.profile,
-                "iterations": sw.iterations, "alphas": sw.alphas, "training_seeds": seeds}
+                "iterations": iterations, "alphas": sw.alphas, "training_seeds": seeds}
     fleet_metrics = metrics(runs, settings)["fleets"][str(fleet)]
     out = {
         "fleet": fleet,

@@ -36,8 +36,8 @@ resolved settings are written beside the model (``config.json``) and logged
 with DVCLive as params. Profiles: ``paper`` is the paper's Table 3 (2,000
 iterations of about 4,000 decisions, rounded to 11 whole episodes = 3,960; 30
 epochs; minibatch 128; Adam 3e-4; gamma 0.99; 2 x 256 tanh); ``default`` is
-sized for a whole ``dvc repro`` within 30 minutes on 2 cores (about 4.5 minutes
-per policy, two trained at a time); ``smoke`` is for tests.
+800 iterations of 2 epochs (about 9 minutes per policy on one core, two trained at a time; the sweep's
+policies 400, :data:`SWEEP_ITERATIONS`); ``smoke`` is for tests.
 
 Stage ``train`` (``python -m sim.train``): ``ppo.seeds`` policies per fleet in
 ``eval.fleets`` at the top-level ``alpha``, training seeds ``seed``, ``seed + 1``, ...,
@@ -85,17 +85,26 @@ PROFILES: dict[str, dict] = {
     # The paper's Table 3: 2,000 iterations of ~4,000 decisions (11 whole episodes), 30 epochs, minibatch 128.
     "paper": dict(iterations=2000, episodes_per_iteration=11, epochs=30, minibatch=128, lr=3e-4,
                   checkpoint_every=20),
-    # ~4.5 minutes per policy on one core (1.15M decisions): fewer epochs with a larger step learn
+    # ~9 minutes per policy on one core (2.3M decisions): fewer epochs with a larger step learn
     # more per second of CPU than the paper's 30 epochs at 3e-4. Two epochs, not four: the update was
     # 57% of an iteration, and at fleet 1,000 (alpha 10, seeds 0 and 1) two epochs gave test waits
     # 0.475 / 0.432 min for 12,653 / 12,129 mi in 270 s, where four gave 0.533 / 0.493 min for
     # 13,322 / 13,439 mi in 440 s (linear lr annealing on top: 0.394 / 0.585 min, not adopted).
-    "default": dict(iterations=400, episodes_per_iteration=8, epochs=2, minibatch=256, lr=1e-3,
+    # 800 iterations: at fleet 1,000 PPO needs them to beat MaxWeight on wait as well as on EVMT
+    # (three seeds: paired difference in total wait -6,849 min [-11,459, -2,122] at 800 iterations,
+    # -3,381 [-7,474, +48] at 600, +2,129 [-221, +4,898] at 400).
+    "default": dict(iterations=800, episodes_per_iteration=8, epochs=2, minibatch=256, lr=1e-3,
                     checkpoint_every=10),
     # For tests: seconds, not minutes.
     "smoke": dict(iterations=2, episodes_per_iteration=2, epochs=1, minibatch=128, lr=1e-3, hidden=32,
                   checkpoint_every=1, validation_episodes=1),
 }
+
+#: The sweep's iterations per policy when ``ppo.sweep.iterations`` is null, by profile (a profile not
+#: named here: its own iterations). The default run's six sweep policies get half the main policies'
+#: 800: their trade-off is already within a factor of 2 of the paper's at alpha >= 10 with 400, and
+#: 800 would add a quarter of an hour to the run.
+SWEEP_ITERATIONS: dict[str, int] = {"default": 400}
 
 #: The ``ppo`` params keys that override a profile's value when not null.
 OVERRIDABLE = ("iterations", "episodes_per_iteration", "epochs", "minibatch", "lr", "checkpoint_every",
@@ -463,6 +472,17 @@ def resolve_device(device: str) -> str:
         raise UserError("ppo.device: cuda, but PyTorch sees no GPU (this torch build: "
                         f"{torch.__version__}); expected auto or cpu")
     return device
+
+
+def sweep_iterations(ppo) -> int:
+    """The sweep's iterations per policy: ``ppo.sweep.iterations``, else the profile's sweep budget.
+
+    ``ppo.iterations`` (the main policies' budget) does not change it, so that the sweep's
+    settings are ``ppo.profile`` and ``ppo.sweep`` alone (its params in dvc.yaml).
+    """
+    if ppo.sweep.iterations is not None:
+        return ppo.sweep.iterations
+    return SWEEP_ITERATIONS.get(ppo.profile, PROFILES[ppo.profile]["iterations"])
 
 
 def resolve_config(ppo, iterations: int | None = None) -> PPOConfig:

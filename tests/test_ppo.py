@@ -238,3 +238,17 @@ def test_training_on_cuda_writes_a_policy_that_acts_on_the_cpu(tmp_path, scenari
     arr = [sample_episode(scenario.lam, SPEC.horizon_s, episode_seed_sequence(0, 0))]
     (res,) = run_episodes(scenario, policy, arr, SPEC.horizon_s, SPEC.rebalance_interval, due_intervals=2)
     assert res.arrivals == len(arr[0].time)
+
+
+def test_the_sweep_budget_is_the_profiles_sweep_iterations_unless_given():
+    from sim.schema import PPOParams
+    from sim.train import resolve_config, sweep_iterations
+
+    default = PPOParams()
+    assert resolve_config(default).iterations == 800  # the main policies' budget
+    assert sweep_iterations(default) == 400  # the default profile's sweep budget, half of it
+    # ppo.iterations is the main policies' budget only: the sweep's params are ppo.profile and ppo.sweep
+    assert sweep_iterations(PPOParams(iterations=100)) == 400
+    assert sweep_iterations(PPOParams(sweep={"iterations": 7})) == 7
+    assert sweep_iterations(PPOParams(profile="paper")) == 2000  # a profile without a sweep budget: its own
+    assert sweep_iterations(PPOParams(profile="smoke")) == 2
