@@ -1,5 +1,5 @@
 profile: default
-iterations: 400
+iterations: 800
 episodes_per_iteration: 8
 epochs: 2
 minibatch: 256
