@@ -48,8 +48,27 @@ def test_ray_tasks_give_the_in_process_results_in_order_and_raise_the_tasks_own_
             fanout.run(fail_on_three, [1, 2, 3, 4], workers=2)
 
 
-def _ray_task_pids() -> list[int]:
-    """Processes that are running a fan-out task now (Ray titles a busy worker ray::<function>)."""
+def _parent(pid: int) -> int:
+    """The parent of ``pid`` from /proc (0 when it has gone)."""
+    try:
+        stat = (Path("/proc") / str(pid) / "stat").read_text()
+    except OSError:
+        return 0
+    return int(stat.rsplit(")", 1)[1].split()[1])  # the field after the state; the name may hold ")"
+
+
+def _descends_from(pid: int, root: int) -> bool:
+    while pid > 1:
+        if pid == root:
+            return True
+        pid = _parent(pid)
+    return False
+
+
+def _ray_task_pids(root: int) -> list[int]:
+    """Processes under ``root`` that are running a fan-out task now (Ray titles a busy worker
+    ray::<function>). Only the stage's own: the local Ray it started runs below it, and another run
+    on the same machine (a ``dvc repro`` beside the tests) must not lose its workers."""
     pids = []
     for d in Path("/proc").iterdir():
         if d.name.isdigit():
@@ -57,7 +76,7 @@ def _ray_task_pids() -> list[int]:
                 cmd = (d / "cmdline").read_bytes()
             except OSError:
                 continue
-            if cmd.startswith(b"ray::fanout_task"):
+            if cmd.startswith(b"ray::fanout_task") and _descends_from(int(d.name), root):
                 pids.append(int(d.name))
     return pids
 
@@ -87,7 +106,7 @@ def test_a_killed_worker_is_retried_and_training_ends_as_if_unbroken(tmp_path):
     while not ckpt.exists() and time.time() < deadline and proc.poll() is None:
         time.sleep(0.05)
     assert ckpt.exists(), "no checkpoint before the deadline"
-    victims = _ray_task_pids()
+    victims = _ray_task_pids(proc.pid)
     assert victims, "no busy Ray worker found"
     for pid in victims:
         os.kill(pid, signal.SIGKILL)
