@@ -51,11 +51,23 @@ def journal_path(targets: list[Path]) -> Path:
     return targets[0].with_name(f".{targets[0].stem}.journal")
 
 
+def _missing_ok(func, name, exc_info) -> None:
+    """``shutil.rmtree``'s error handler: an entry that is already gone is not an error."""
+    if not issubclass(exc_info[0], FileNotFoundError):
+        raise exc_info[1]
+
+
 def _remove(path: Path) -> None:
-    if path.is_dir() and not path.is_symlink():
-        shutil.rmtree(path)
-    elif path.exists() or path.is_symlink():
-        path.unlink()
+    """Delete a file or a folder tree. What another process deletes at the same time is not an error:
+    two Ray tasks retried after their workers were killed clear the same dead writer's temporary
+    folder at once, and the slower one found ``plots`` (a dvclive folder) gone and failed the stage."""
+    try:
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path, onerror=_missing_ok)
+        else:
+            path.unlink()
+    except FileNotFoundError:
+        pass
 
 
 def _alive(pid: int) -> bool:

@@ -103,3 +103,42 @@ def test_the_stage_lock_refuses_a_second_holder(tmp_path):
         holder.wait()
     with stage_lock("after", lock):  # the kernel released the killed holder's lock
         pass
+
+
+def test_a_dead_writers_folder_that_another_task_is_clearing_too_is_no_error(tmp_path, monkeypatch):
+    """Two Ray tasks retried after their workers were killed clear the same dead writer's temporary
+    dvclive folder at once: entries the other one deletes mid-walk are not an error (the slower one
+    failed the train stage with ``plots: No such file or directory`` before)."""
+    import contextlib
+    import shutil
+
+    target = tmp_path / "seed_0"
+    dead = tmp_path / ".seed_0.tmp999999999"
+    (dead / "plots" / "metrics").mkdir(parents=True)
+    (dead / "plots" / "metrics" / "avg_wait_min.tsv").write_text("step\tavg_wait_min\n")
+    (dead / "metrics.json").write_text("{}")
+    real_scandir = os.scandir
+    raced = []
+
+    def scandir_then_the_other_task_deletes(path=None):
+        with real_scandir(path) as it:
+            entries = list(it)
+        if not raced and any(e.name == "plots" for e in entries):
+            shutil.rmtree(dead / "plots")  # the other task, between our listing and our deleting
+            raced.append(True)
+        return contextlib.nullcontext(iter(entries))
+
+    monkeypatch.setattr(os, "scandir", scandir_then_the_other_task_deletes)
+    prepare_outputs(target)
+    monkeypatch.undo()
+    assert raced and not dead.exists()
+
+
+def test_rmtree_errors_other_than_a_missing_entry_still_raise():
+    from common.outputs import _missing_ok
+
+    missing = FileNotFoundError(2, "No such file or directory", "plots")
+    assert _missing_ok(os.lstat, "plots", (FileNotFoundError, missing, None)) is None
+    denied = PermissionError(13, "Permission denied", "plots")
+    with pytest.raises(PermissionError):
+        _missing_ok(os.rmdir, "plots", (PermissionError, denied, None))
