@@ -87,7 +87,7 @@ eval:
   replay_trip_time: model          # with replay: model (passengers ride t_ij = d_ij / speed) | recorded (their recorded trip times)
 
 ppo:
-  profile: default                 # default (~9 min per policy; 800 iterations, the sweep 400) | paper (the paper's Table 3) | smoke (tests)
+  profile: default                 # default (~11 min per policy; 800 iterations, the sweep 400) | paper (the paper's Table 3) | smoke (tests)
   iterations: null                 # null keeps the profile's value; e.g. -S ppo.iterations=500
   episodes_per_iteration: null     # each iteration runs this many whole 10-hour episodes (360 decisions each)
   epochs: null

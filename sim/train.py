@@ -36,8 +36,8 @@ resolved settings are written beside the model (``config.json``) and logged
 with DVCLive as params. Profiles: ``paper`` is the paper's Table 3 (2,000
 iterations of about 4,000 decisions, rounded to 11 whole episodes = 3,960; 30
 epochs; minibatch 128; Adam 3e-4; gamma 0.99; 2 x 256 tanh); ``default`` is
-800 iterations of 2 epochs (about 9 minutes per policy on one core, two trained at a time; the sweep's
-policies 400, :data:`SWEEP_ITERATIONS`); ``smoke`` is for tests.
+800 iterations of 2 epochs (10 to 12 minutes per policy, two trained at a time on 2 cores; the
+sweep's policies 400, :data:`SWEEP_ITERATIONS`); ``smoke`` is for tests.
 
 Stage ``train`` (``python -m sim.train``): ``ppo.seeds`` policies per fleet in
 ``eval.fleets`` at the top-level ``alpha``, training seeds ``seed``, ``seed + 1``, ...,
@@ -85,7 +85,7 @@ PROFILES: dict[str, dict] = {
     # The paper's Table 3: 2,000 iterations of ~4,000 decisions (11 whole episodes), 30 epochs, minibatch 128.
     "paper": dict(iterations=2000, episodes_per_iteration=11, epochs=30, minibatch=128, lr=3e-4,
                   checkpoint_every=20),
-    # ~9 minutes per policy on one core (2.3M decisions): fewer epochs with a larger step learn
+    # 10-12 minutes per policy, two at once on 2 cores (2.3M decisions): fewer epochs with a larger step learn
     # more per second of CPU than the paper's 30 epochs at 3e-4. Two epochs, not four: the update was
     # 57% of an iteration, and at fleet 1,000 (alpha 10, seeds 0 and 1) two epochs gave test waits
     # 0.475 / 0.432 min for 12,653 / 12,129 mi in 270 s, where four gave 0.533 / 0.493 min for
