@@ -362,8 +362,10 @@ stages:
       - sim/replay.py
       - sim/policies
       - data/model
+      - models/ppo  # the train stage's policies: the top-level alpha's row, and the fine-tunings' start
     params:
       - seed
+      - alpha
       - sim.horizon_s
       - sim.rebalance_interval
       - sim.neighbors
@@ -372,6 +374,7 @@ stages:
       - sim.patience_s
       - eval.episodes
       - eval.seed
+      - eval.fleets  # the sweep's fleet when ppo.sweep.fleet is null
       - ppo.profile
       - ppo.episodes_per_iteration
       - ppo.epochs

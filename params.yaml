@@ -100,7 +100,9 @@ ppo:
   sweep:                           # the paper's trade-off: one PPO policy per alpha at one fleet size
     alphas: [0.01, 0.1, 1, 10, 100, 1000]
     fleet: null                    # null: the first of eval.fleets (vehicles, or e.g. "1.25x")
-    iterations: null               # null: the profile's sweep budget (default: 400, half the main policies' 800; paper and smoke: their own)
+    iterations: null               # from scratch; null: the profile's sweep budget (default: 400, half the main policies' 800; paper and smoke: their own)
+    warm_start: below              # below (alphas under the top-level alpha fine-tune the train stage's policy; that alpha is it) | all | none (all from scratch, the paper's way)
+    warm_iterations: null          # per fine-tuning; null: the profile's (default: 100; others a quarter of their iterations)
     seeds: 1                       # training seeds per alpha (one: six alphas at three seeds would not fit the 30-minute budget)
 
 ray:                               # fan-out of training runs and evaluations as Ray tasks (sim/fanout.py)

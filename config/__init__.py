@@ -64,6 +64,19 @@ class Params(Section):
             if missing := [m for m in trained if m not in ratios and "default" not in ratios]:
                 raise ValueError(f"sim.dispatch_ratio has no ratio for fleet {', '.join(map(str, missing))} "
                                  f"(PPO is trained for fleets {', '.join(map(str, trained))})")
+        sw = self.ppo.sweep
+        uses_main = sw.warm_start == "all" or (sw.warm_start == "below" and min(sw.alphas) <= self.alpha)
+        if uses_main:
+            # Some alpha starts from the train stage's policy, which exists only for eval.fleets and ppo.seeds.
+            if self.sweep_fleet not in self.eval.fleets:
+                raise ValueError(f"ppo.sweep.fleet ({self.sweep_fleet}) is not among eval.fleets "
+                                 f"({', '.join(map(str, self.eval.fleets))}): with ppo.sweep.warm_start: "
+                                 f"{sw.warm_start} the sweep starts from the train stage's policy of its fleet; "
+                                 f"add the fleet to eval.fleets or set ppo.sweep.warm_start: none")
+            if sw.seeds > self.ppo.seeds:
+                raise ValueError(f"ppo.sweep.seeds ({sw.seeds}) is more than ppo.seeds ({self.ppo.seeds}): with "
+                                 f"ppo.sweep.warm_start: {sw.warm_start} each sweep seed starts from the train "
+                                 f"stage's policy of that seed; expected at most {self.ppo.seeds}")
         return self
 
 

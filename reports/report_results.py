@@ -502,14 +502,18 @@ def build_context(params) -> dict:
                                    None),
         })
     trade = tradeoff_figure(sweep, paper_rows(sweep_fleet or 1000))
-    sweep_train_s = None
+    sweep_train_s, sweep_starts = None, []
     if sweep:
         from sim.sweep import alpha_dir
 
-        done = [run_dir(alpha_dir(a), sweep_fleet, s) / "summary.json" for a in sweep["settings"]["alphas"]
-                for s in sweep["settings"].get("training_seeds", [params.seed])]
+        st = sweep["settings"]
+        trained = [a for a in st["alphas"] if st.get("start", {}).get(f"{a:g}", "scratch") != "main"]
+        done = [run_dir(alpha_dir(a), sweep_fleet, s) / "summary.json" for a in trained
+                for s in st.get("training_seeds", [params.seed])]
         if all(p.exists() for p in done):
             sweep_train_s = sum(read_json(p)["state"]["elapsed_s"] for p in done)
+        sweep_starts = [{"start": kind, "alphas": ", ".join(f"{a:g}" for a in st["alphas"] if st["start"][f"{a:g}"] == kind)}
+                        for kind in ("warm", "main", "scratch") if kind in st.get("start", {}).values()]
     return {
         "title": "Rebalancing results: PPO and the benchmarks",
         "alpha": params.alpha,
@@ -519,6 +523,7 @@ def build_context(params) -> dict:
         "tradeoff": inline_svg(trade) if trade else None,
         "sweep": sweep,
         "sweep_train_s": sweep_train_s,
+        "sweep_starts": sweep_starts,
         "workers": params.ray.workers,
         "bounds": bounds,
         "fleet_bound": fleet_bound,

@@ -144,6 +144,11 @@ class SweepParams(Section):
     alphas: list[NonNegFloat] = [0.01, 0.1, 1.0, 10.0, 100.0, 1000.0]
     fleet: Fleet | None = None         # None: the first of eval.fleets (vehicles, or e.g. "1.25x")
     iterations: PosInt | None = None   # None: the profile's sweep budget (sim.train.SWEEP_ITERATIONS)
+    # Which alphas start from the train stage's policy (fleet ppo.sweep.fleet, same seed) instead of
+    # from scratch: below (the alphas under the top-level alpha fine-tune it; that alpha itself is it),
+    # all (every alpha fine-tunes it), none (every alpha from scratch, the paper's way). See sim/sweep.py.
+    warm_start: Literal["below", "all", "none"] = "below"
+    warm_iterations: PosInt | None = None  # iterations of a fine-tuning; None: the profile's (sim.train.SWEEP_ITERATIONS)
     # Training seeds per alpha: one by default (the sweep's six policies already take about a third
     # of the default run); the train stage's policies get ``ppo.seeds``.
     seeds: Annotated[int, Field(ge=1, le=100)] = 1

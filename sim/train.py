@@ -100,11 +100,14 @@ PROFILES: dict[str, dict] = {
                   checkpoint_every=1, validation_episodes=1),
 }
 
-#: The sweep's iterations per policy when ``ppo.sweep.iterations`` is null, by profile (a profile not
-#: named here: its own iterations). The default run's six sweep policies get half the main policies'
-#: 800: their trade-off is already within a factor of 2 of the paper's at alpha >= 10 with 400, and
-#: 800 would add a quarter of an hour to the run.
-SWEEP_ITERATIONS: dict[str, int] = {"default": 400}
+#: The sweep's iterations per policy by profile: (from scratch, fine-tuning the train stage's policy),
+#: when ``ppo.sweep.iterations`` and ``ppo.sweep.warm_iterations`` are null (a profile not named here:
+#: its own iterations, and a quarter of them). The default run's sweep policies from scratch get half
+#: the main policies' 800 (their trade-off is within a factor of 2 of the paper's at alpha >= 10 with
+#: 400, and 800 would add a quarter of an hour to the run). A fine-tuning gets 100: at fleet 1,000 the
+#: main policy fine-tuned 100 iterations to alpha = 0.01 / 0.1 / 1 waited 0.376 / 0.467 / 0.318 times
+#: as long as MaxWeight (the paper's 0.37 / 0.53 / 0.62), in a quarter of the time from scratch.
+SWEEP_ITERATIONS: dict[str, tuple[int, int]] = {"default": (400, 100)}
 
 #: The ``ppo`` params keys that override a profile's value when not null.
 OVERRIDABLE = ("iterations", "episodes_per_iteration", "epochs", "minibatch", "lr", "checkpoint_every",
@@ -249,15 +252,18 @@ def scenario_digest(scenario) -> str:
     return h.hexdigest()[:16]
 
 
-def run_settings(scenario, spec: EnvSpec, config: PPOConfig, seed: int) -> tuple[dict, str]:
+def run_settings(scenario, spec: EnvSpec, config: PPOConfig, seed: int, init: dict | None = None) -> tuple[dict, str]:
     """Everything that determines a training run, and its digest (checkpoints resume only on a match).
 
     With time bins the settings also record the bins and the observation size the policy is
     trained on (:mod:`sim.policies.ppo` refuses a model whose observation differs); a one-bin model
-    records neither, so its settings, digest and ``config.json`` keep their bytes.
+    records neither, so its settings, digest and ``config.json`` keep their bytes. A warm-started
+    run also records its starting policy (:func:`init_info`); a run from scratch does not.
     """
     settings = {"config": dataclasses.asdict(config), "spec": spec.kwargs(), "seed": seed, "fleet": scenario.fleet,
                 "zones": list(scenario.zone_ids), "scenario": scenario_digest(scenario)}
+    if init is not None:
+        settings["init"] = init
     if scenario.n_bins > 1:
         from sim.env import TIME_FEATURES
 
@@ -266,11 +272,36 @@ def run_settings(scenario, spec: EnvSpec, config: PPOConfig, seed: int) -> tuple
     return settings, hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:16]
 
 
+def load_init(path: Path, scenario) -> tuple[dict, dict]:
+    """A trained ``policy.pt`` to start from, and what the run's settings record of it: the
+    iteration it was kept at and a fingerprint of its weights and observation normaliser (so a
+    retrained starting policy restarts the runs warm-started from it)."""
+    from sim.agent import load_checkpoint
+
+    if not path.exists():
+        raise UserError(f"{path}: no trained PPO policy to warm-start from (run the train stage first)")
+    blob = load_checkpoint(path)
+    zones = json.loads(blob["settings"])["zones"]
+    if list(zones) != list(scenario.zone_ids):
+        raise UserError(f"{path}: trained on zones {zones}, not this scenario's {list(scenario.zone_ids)}")
+    h = hashlib.sha256()
+    for part in (blob["agent"], blob["obs_rms"]):
+        for key in sorted(part):
+            value = part[key]
+            h.update(key.encode())
+            h.update(value.numpy().tobytes() if torch.is_tensor(value) else repr(value).encode())
+    return blob, {"iteration": int(blob["iteration"]), "weights": h.hexdigest()[:16]}
+
+
 def train(
-    scenario, spec: EnvSpec, config: PPOConfig, out_dir: Path, seed: int, *, live=None, log=print,
-    stop_after: int | None = None,
+    scenario, spec: EnvSpec, config: PPOConfig, out_dir: Path, seed: int, *, init: Path | None = None,
+    live=None, log=print, stop_after: int | None = None,
 ) -> dict:
     """Train one policy; resume from ``out_dir/checkpoint.pt`` when its settings match.
+
+    ``init``: a trained ``policy.pt`` whose weights and observation normaliser a fresh run starts
+    from (a warm start, e.g. the sweep's fine-tuning of the train stage's policy to another alpha);
+    the optimiser and the reward scaling start afresh, since the reward's scale changes with alpha.
 
     Writes ``policy.pt`` (the kept policy), ``checkpoint.pt`` (resumable state)
     and, when the run is complete, ``summary.json`` (iterations, decisions, wall
@@ -288,7 +319,8 @@ def train(
     enc = env.enc
     n, choices = enc.n, int(enc.single_action_space.nvec[0])
     T, B = spec.horizon_s // spec.rebalance_interval, config.episodes_per_iteration
-    settings, digest = run_settings(scenario, spec, config, seed)
+    init_blob, init_record = load_init(Path(init), scenario) if init is not None else (None, None)
+    settings, digest = run_settings(scenario, spec, config, seed, init_record)
 
     torch.manual_seed(seed)
     agent = Agent(enc.obs_dim, n, choices, config.hidden, config.layers)
@@ -309,6 +341,15 @@ def train(
     state = {"iteration": 0, "elapsed_s": 0.0, "best_cost": None, "best_iteration": None,
              "first_beat_s": None, "first_beat_iteration": None, "decisions": 0, "history": []}
 
+    if init_blob is not None:
+        try:
+            agent.load_state_dict(init_blob["agent"])
+        except RuntimeError as exc:
+            raise UserError(f"{init}: its network does not match this run's (hidden {config.hidden}, "
+                            f"layers {config.layers}, {enc.obs_dim} observations, {n} x {choices} actions)") from exc
+        learner.load_state_dict(init_blob["agent"])
+        if obs_rms is not None and init_blob["obs_rms"]:
+            obs_rms.load(init_blob["obs_rms"])
     ckpt_path, policy_path = out_dir / "checkpoint.pt", out_dir / "policy.pt"
     if ckpt_path.exists():
         ckpt = load_checkpoint(ckpt_path)
@@ -474,15 +515,19 @@ def resolve_device(device: str) -> str:
     return device
 
 
-def sweep_iterations(ppo) -> int:
-    """The sweep's iterations per policy: ``ppo.sweep.iterations``, else the profile's sweep budget.
+def sweep_iterations(ppo, warm: bool = False) -> int:
+    """The sweep's iterations per policy from scratch (or, ``warm``, per fine-tuning of the train
+    stage's policy): ``ppo.sweep.iterations`` (``warm_iterations``), else the profile's budget.
 
     ``ppo.iterations`` (the main policies' budget) does not change it, so that the sweep's
     settings are ``ppo.profile`` and ``ppo.sweep`` alone (its params in dvc.yaml).
     """
-    if ppo.sweep.iterations is not None:
-        return ppo.sweep.iterations
-    return SWEEP_ITERATIONS.get(ppo.profile, PROFILES[ppo.profile]["iterations"])
+    given = ppo.sweep.warm_iterations if warm else ppo.sweep.iterations
+    if given is not None:
+        return given
+    own = PROFILES[ppo.profile]["iterations"]
+    scratch, fine = SWEEP_ITERATIONS.get(ppo.profile, (own, max(1, own // 4)))
+    return fine if warm else scratch
 
 
 def resolve_config(ppo, iterations: int | None = None) -> PPOConfig:
@@ -518,6 +563,8 @@ def _job_setup(job: dict):
     # Builds the observation, action and neighbour tables: a k beyond this model's zones fails here.
     Encoding(scenario, spec.alpha, spec.neighbors, spec.dispatch_ratio, spec.obs_due_intervals,
              spec.rebalance_interval, spec.evmt_unit, spec.queue_weights, horizon_s=spec.horizon_s)
+    if job.get("init"):  # a warm start's policy: there, and trained on these zones
+        load_init(Path(job["init"]), scenario)
     return params, config, scenario, spec
 
 
@@ -545,14 +592,15 @@ def _train_one(job: dict, _shared=None) -> dict:
     params, config, scenario, spec = _job_setup(job)
     out = Path(job["out"])
     seed = int(job["seed"])
-    settings, _digest = run_settings(scenario, spec, config, seed)
+    init = load_init(Path(job["init"]), scenario)[1] if job.get("init") else None
+    settings, _digest = run_settings(scenario, spec, config, seed, init)
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(dumps_json(settings))
     tag = f"fleet {job['fleet']}, alpha {job['alpha']:g}, seed {seed}"
     t0 = time.perf_counter()
 
     def run(live) -> dict:
-        return train(scenario, spec, config, out, seed, live=live,
+        return train(scenario, spec, config, out, seed, init=job.get("init"), live=live,
                      log=lambda m: print(f"{tag}: {m}", file=sys.stderr, flush=True))
 
     if job.get("live_dir"):

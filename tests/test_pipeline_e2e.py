@@ -19,6 +19,7 @@ import shutil
 import numpy as np
 import polars as pl
 import pytest
+import torch
 
 from common.io import sha256_file
 from tests.browser import inspect_report
@@ -204,6 +205,13 @@ def test_results_of_every_policy_and_the_sweep(full):
     assert set(summary["1000"]["PPO"]) == {"avg_wait_min", "evmt_miles"}
     sweep = json.loads((full / "results/sweep/metrics.json").read_text())
     assert list(sweep["alphas"]) == ["1", "100"] and sweep["fleet"] == 1000
+    # alpha 1, under the top-level 10, fine-tunes the train stage's first seed (the smoke profile's one
+    # iteration); alpha 100 trains from scratch (ppo.sweep.iterations: 2)
+    assert sweep["settings"]["start"] == {"1": "warm", "100": "scratch"}
+    warm, cold = (json.loads((full / f"models/sweep/alpha_{a}/fleet_1000/seed_0/config.json").read_text()) for a in (1, 100))
+    kept = torch.load(full / "models/ppo/fleet_1000/seed_0/policy.pt", weights_only=True)["iteration"]
+    assert warm["init"]["iteration"] == kept and warm["config"]["iterations"] == 1
+    assert "init" not in cold and cold["config"]["iterations"] == 2
     for fleet in (1000, 600):
         for seed in (0, 1):
             assert (full / f"models/ppo/fleet_{fleet}/seed_{seed}/policy.pt").exists()
@@ -225,7 +233,14 @@ def test_results_report_renders_offline(full, tmp_path):
 def test_alpha_experiment_reruns_only_what_depends_on_alpha(full):
     out = dvc("exp", "run", "-S", "alpha=100", cwd=full).stdout
     ran = {line.split("'")[1] for line in out.splitlines() if line.startswith("Running stage")}
-    assert ran == {"train", "evaluate", "report_results"}, out
+    # The sweep too: below the top-level alpha it fine-tunes the train stage's policy (ppo.sweep.warm_start).
+    assert ran == {"train", "evaluate", "sweep", "report_results"}, out
+    sweep = json.loads((full / "results/sweep/metrics.json").read_text())
+    assert sweep["settings"]["start"] == {"1": "warm", "100": "main"}
+    # The sweep's alpha = 100 row is the train stage's first seed itself, on the same test episodes.
+    first = json.loads((full / "results/evaluate/metrics.json").read_text())["fleets"]["1000"]["PPO"]["seeds"][0]
+    for key in ("avg_wait_min", "evmt_miles", "rebalance_trips"):
+        assert sweep["alphas"]["100"][key] == first[key], key
     rows = list(csv.DictReader(io.StringIO(dvc("exp", "show", "--csv", cwd=full).stdout)))
     exp = [r for r in rows if r["Experiment"]]
     assert len(exp) == 1, rows

@@ -252,3 +252,52 @@ def test_the_sweep_budget_is_the_profiles_sweep_iterations_unless_given():
     assert sweep_iterations(PPOParams(sweep={"iterations": 7})) == 7
     assert sweep_iterations(PPOParams(profile="paper")) == 2000  # a profile without a sweep budget: its own
     assert sweep_iterations(PPOParams(profile="smoke")) == 2
+    # Fine-tunings of the train stage's policy: the profile's (default 100), else a quarter, at least one.
+    assert sweep_iterations(default, warm=True) == 100
+    assert sweep_iterations(PPOParams(iterations=100, sweep={"iterations": 7}), warm=True) == 100
+    assert sweep_iterations(PPOParams(sweep={"warm_iterations": 9}), warm=True) == 9
+    assert sweep_iterations(PPOParams(profile="paper"), warm=True) == 500
+    assert sweep_iterations(PPOParams(profile="smoke"), warm=True) == 1
+
+
+def test_where_each_sweep_policy_starts():
+    from sim.sweep import MAIN_MODELS, alpha_dir, policy_file, start
+
+    assert [start(a, 10.0, "below") for a in (0.01, 1.0, 10.0, 100.0)] == ["warm", "warm", "main", "scratch"]
+    assert [start(a, 10.0, "all") for a in (0.01, 10.0, 1000.0)] == ["warm", "main", "warm"]
+    assert [start(a, 10.0, "none") for a in (0.01, 10.0, 1000.0)] == ["scratch"] * 3
+    assert policy_file(10.0, 10.0, "below", 1000, 2) == MAIN_MODELS / "fleet_1000" / "seed_2" / "policy.pt"
+    assert policy_file(10.0, 10.0, "none", 1000, 2) == alpha_dir(10.0) / "fleet_1000" / "seed_2" / "policy.pt"
+
+
+def test_a_warm_started_run_starts_from_the_given_policy_and_restarts_when_it_changes(tmp_path, scenario):
+    from common.errors import UserError
+
+    start = tmp_path / "start"
+    train(scenario, SPEC, SMOKE, start, seed=0, log=lambda m: None)
+    kept = load_checkpoint(start / "policy.pt")
+    # A learning rate so small that one Adam step (about lr per weight) leaves the weights where they began.
+    still = dataclasses.replace(SMOKE, iterations=1, lr=1e-12)
+    warm, cold = tmp_path / "warm", tmp_path / "cold"
+    train(scenario, SPEC, still, warm, seed=0, init=start / "policy.pt", log=lambda m: None)
+    train(scenario, SPEC, still, cold, seed=0, log=lambda m: None)
+    w_warm, w_cold = weights(warm / "checkpoint.pt"), weights(cold / "checkpoint.pt")
+    assert all(torch.allclose(w_warm[k], kept["agent"][k], atol=1e-9) for k in w_warm)
+    assert not all(torch.allclose(w_cold[k], kept["agent"][k], atol=1e-3) for k in w_cold)
+    # The observation normaliser goes on from the starting policy's statistics.
+    rms = load_checkpoint(warm / "checkpoint.pt")["obs_rms"]
+    assert rms["count"] == pytest.approx(kept["obs_rms"]["count"] + 10 * still.episodes_per_iteration)
+    # The run's settings name the starting policy: retrained differently, the warm run starts afresh.
+    settings = json.loads(load_checkpoint(warm / "policy.pt")["settings"])
+    assert settings["init"]["iteration"] == kept["iteration"]
+    train(scenario, SPEC, dataclasses.replace(SMOKE, lr=5e-4), start, seed=0, log=lambda m: None)
+    logs = []
+    train(scenario, SPEC, still, warm, seed=0, init=start / "policy.pt", log=logs.append)
+    assert any("other settings" in m for m in logs)
+    # A run from scratch records no starting policy (its settings and digest are as before warm starts).
+    assert "init" not in json.loads(load_checkpoint(cold / "policy.pt")["settings"])
+    other = dataclasses.replace(scenario, zone_ids=tuple(z + 1000 for z in scenario.zone_ids))
+    with pytest.raises(UserError, match="policy.pt: trained on zones"):
+        train(other, SPEC, still, tmp_path / "x", seed=0, init=start / "policy.pt", log=lambda m: None)
+    with pytest.raises(UserError, match="no trained PPO policy to warm-start from"):
+        train(scenario, SPEC, still, tmp_path / "y", seed=0, init=tmp_path / "none.pt", log=lambda m: None)

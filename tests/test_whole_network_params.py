@@ -90,4 +90,16 @@ def test_a_missing_dispatch_ratio_is_one_line_naming_the_key_not_the_whole_file(
 def test_the_sweep_fleet_follows_eval_fleets_unless_given():
     assert _params().sweep_fleet == 1000  # the default run's sweep fleet
     assert _params(eval__fleets=["1.25x"]).sweep_fleet == "1.25x"
-    assert _params(eval__fleets=["1.25x"], ppo__sweep__fleet=600).sweep_fleet == 600
+    assert _params(eval__fleets=["1.25x"], ppo__sweep__fleet=600, ppo__sweep__warm_start="none").sweep_fleet == 600
+
+
+def test_a_sweep_that_starts_from_the_train_stages_policy_needs_its_fleet_and_seeds():
+    with pytest.raises(UserError, match=r"ppo.sweep.fleet \(600\) is not among eval.fleets \(1.25x\)"):
+        _params(eval__fleets=["1.25x"], ppo__sweep__fleet=600)
+    with pytest.raises(UserError, match=r"ppo.sweep.seeds \(4\) is more than ppo.seeds \(3\)"):
+        _params(ppo__sweep__seeds=4)
+    # Every alpha above the top-level one trains from scratch with "below": nothing starts from the train stage.
+    assert _params(eval__fleets=["1.25x"], ppo__sweep__fleet=600, ppo__sweep__alphas=[100.0, 1000.0]).sweep_fleet == 600
+    with pytest.raises(UserError, match="ppo.sweep.fleet"):
+        _params(eval__fleets=["1.25x"], ppo__sweep__fleet=600, ppo__sweep__alphas=[100.0], ppo__sweep__warm_start="all")
+    assert _params(ppo__sweep__seeds=4, ppo__sweep__warm_start="none").ppo.sweep.seeds == 4
