@@ -37,7 +37,8 @@ with DVCLive as params. Profiles: ``paper`` is the paper's Table 3 (2,000
 iterations of about 4,000 decisions, rounded to 11 whole episodes = 3,960; 30
 epochs; minibatch 128; Adam 3e-4; gamma 0.99; 2 x 256 tanh); ``default`` is
 800 iterations of 2 epochs (10 to 12 minutes per policy, two trained at a time on 2 cores; the
-sweep's policies 400, :data:`SWEEP_ITERATIONS`); ``smoke`` is for tests.
+sweep's policies 400 from scratch and 100 per fine-tuning, :data:`SWEEP_ITERATIONS`); ``smoke`` is
+for tests. A run may start from a trained policy (``init``, a warm start: :func:`train`).
 
 Stage ``train`` (``python -m sim.train``): ``ppo.seeds`` policies per fleet in
 ``eval.fleets`` at the top-level ``alpha``, training seeds ``seed``, ``seed + 1``, ...,
