@@ -259,7 +259,7 @@ def run_settings(scenario, spec: EnvSpec, config: PPOConfig, seed: int, init: di
     With time bins the settings also record the bins and the observation size the policy is
     trained on (:mod:`sim.policies.ppo` refuses a model whose observation differs); a one-bin model
     records neither, so its settings, digest and ``config.json`` keep their bytes. A warm-started
-    run also records its starting policy (:func:`init_info`); a run from scratch does not.
+    run also records its starting policy (:func:`load_init`); a run from scratch does not.
     """
     settings = {"config": dataclasses.asdict(config), "spec": spec.kwargs(), "seed": seed, "fleet": scenario.fleet,
                 "zones": list(scenario.zone_ids), "scenario": scenario_digest(scenario)}
