@@ -66,12 +66,19 @@ def start(alpha: float, main_alpha: float, warm_start: str) -> str:
     return "warm" if warm_start == "all" or alpha < main_alpha else "scratch"
 
 
+def main_policy(fleet: int, seed: int) -> Path:
+    """The train stage's ``policy.pt`` for (fleet, seed): a fine-tuning's start, or the main alpha's row."""
+    from sim.policies.ppo import run_dir
+
+    return run_dir(MAIN_MODELS, fleet, seed) / "policy.pt"
+
+
 def policy_file(alpha: float, main_alpha: float, warm_start: str, fleet: int, seed: int) -> Path:
     """The ``policy.pt`` that is the sweep's policy for ``alpha`` (the train stage's for ``main``)."""
     from sim.policies.ppo import run_dir
 
     if start(alpha, main_alpha, warm_start) == "main":
-        return run_dir(MAIN_MODELS, fleet, seed) / "policy.pt"
+        return main_policy(fleet, seed)
     return run_dir(alpha_dir(alpha), fleet, seed) / "policy.pt"
 
 
@@ -96,12 +103,12 @@ def main() -> None:
     budget = {"scratch": sweep_iterations(params.ppo), "warm": sweep_iterations(params.ppo, warm=True), "main": 0}
     jobs = [{"params_file": "params.yaml", "model_dir": str(MODEL_DIR), "fleet": fleet, "fleet_spec": spec,
              "alpha": a, "seed": s, "out": str(run_dir(alpha_dir(a), fleet, s)), "iterations": budget[starts[a]],
-             **({"init": str(run_dir(MAIN_MODELS, fleet, s) / "policy.pt")} if starts[a] == "warm" else {})}
+             **({"init": str(main_policy(fleet, s))} if starts[a] == "warm" else {})}
             for a in sw.alphas if starts[a] != "main" for s in seeds]
     jobs.sort(key=lambda j: -j["iterations"])  # the longest first: two workers then finish together
     if "main" in starts.values():  # the train stage's own policies are the top-level alpha's row
         for s in seeds:
-            path = run_dir(MAIN_MODELS, fleet, s) / "policy.pt"
+            path = main_policy(fleet, s)
             if not path.exists():
                 raise UserError(f"{path}: no train-stage policy for the sweep's alpha {params.alpha:g} at fleet "
                                 f"{fleet}, seed {s} (run the train stage; ppo.sweep.warm_start: none trains it here)")
