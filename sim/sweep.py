@@ -43,13 +43,12 @@ from pathlib import Path
 import config as params_mod
 from common.errors import UserError, run_main
 from common.io import atomic_outputs, prepare_outputs, write_json
-from common.paths import MODEL_DIR
+from common.paths import MODEL_DIR, MODELS_DIR
 
 OUT = Path("results/sweep/metrics.json")
 SUMMARY = OUT.with_name("summary.json")
 SUMMARY_KEYS = ("avg_wait_min", "evmt_miles", "rel_cost_wait", "rel_evmt")
 MODELS = Path("models/sweep")
-MAIN_MODELS = Path("models/ppo")  # the train stage's policies (sim.train's --out)
 
 
 def alpha_dir(alpha: float) -> Path:
@@ -68,9 +67,9 @@ def start(alpha: float, main_alpha: float, warm_start: str) -> str:
 
 def main_policy(fleet: int, seed: int) -> Path:
     """The train stage's ``policy.pt`` for (fleet, seed): a fine-tuning's start, or the main alpha's row."""
-    from sim.policies.ppo import run_dir
+    from sim.policies.ppo import policy_path
 
-    return run_dir(MAIN_MODELS, fleet, seed) / "policy.pt"
+    return policy_path(MODELS_DIR, fleet, seed)
 
 
 def policy_file(alpha: float, main_alpha: float, warm_start: str, fleet: int, seed: int) -> Path:

@@ -261,12 +261,14 @@ def test_the_sweep_budget_is_the_profiles_sweep_iterations_unless_given():
 
 
 def test_where_each_sweep_policy_starts():
-    from sim.sweep import MAIN_MODELS, alpha_dir, policy_file, start
+    from pathlib import Path
+
+    from sim.sweep import alpha_dir, policy_file, start
 
     assert [start(a, 10.0, "below") for a in (0.01, 1.0, 10.0, 100.0)] == ["warm", "warm", "main", "scratch"]
     assert [start(a, 10.0, "all") for a in (0.01, 10.0, 1000.0)] == ["warm", "main", "warm"]
     assert [start(a, 10.0, "none") for a in (0.01, 10.0, 1000.0)] == ["scratch"] * 3
-    assert policy_file(10.0, 10.0, "below", 1000, 2) == MAIN_MODELS / "fleet_1000" / "seed_2" / "policy.pt"
+    assert policy_file(10.0, 10.0, "below", 1000, 2) == Path("models/ppo/fleet_1000/seed_2/policy.pt")
     assert policy_file(10.0, 10.0, "none", 1000, 2) == alpha_dir(10.0) / "fleet_1000" / "seed_2" / "policy.pt"
 
 
