@@ -87,15 +87,15 @@ eval:
   replay_trip_time: model          # with replay: model (passengers ride t_ij = d_ij / speed) | recorded (their recorded trip times)
 
 ppo:
-  profile: default                 # default (~11 min per policy; 800 iterations, the sweep 400) | paper (the paper's Table 3) | smoke (tests)
-  iterations: null                 # null keeps the profile's value; e.g. -S ppo.iterations=500
+  profile: default                 # default (800 iterations, ~11 min per policy two at a time; the sweep 400) | paper (the paper's Table 3) | smoke (tests)
+  iterations: {"1000": 700, "600": 300}  # the train stage's, per fleet (keys quoted; unlisted fleets: the profile's), or one number, e.g. -S ppo.iterations=800; null: the profile's
   episodes_per_iteration: null     # each iteration runs this many whole 10-hour episodes (360 decisions each)
   epochs: null
   minibatch: null
   lr: null
   checkpoint_every: null           # iterations between checkpoints (and validation against MaxWeight)
   validation_episodes: null
-  seeds: 3                         # training seeds per fleet (seed, seed + 1, ...); results are given per seed and across them
+  seeds: 2                         # training seeds per fleet (seed, seed + 1, ...); results are given per seed and across them (3: ~10 min more)
   device: auto                     # gradient steps on cuda when PyTorch sees a GPU, else cpu (the CPU build here: cpu)
   sweep:                           # the paper's trade-off: one PPO policy per alpha at one fleet size
     alphas: [0.01, 0.1, 1, 10, 100, 1000]

@@ -85,17 +85,33 @@ class Agent(nn.Module):
     def value(self, obs: torch.Tensor) -> torch.Tensor:
         return self.critic(obs).squeeze(-1)
 
-    def act(self, obs: torch.Tensor, action: torch.Tensor | None = None, generator: torch.Generator | None = None):
-        """(action, log-prob, entropy, value); samples when ``action`` is None."""
-        logits = self.logits(obs)
-        logp_all = torch.log_softmax(logits, dim=-1)
+    def act(self, obs: torch.Tensor, action: torch.Tensor | None = None, generator: torch.Generator | None = None,
+            entropy_grad: bool = True):
+        """(action, log-prob, entropy, value); samples when ``action`` is None.
+
+        ``entropy_grad=False`` detaches the entropy: it is still reported, but the backward pass
+        skips it (the update's loss weighs it by ``ent_coef``, 0 by default, so the gradient is the same).
+        """
+        logp_all = torch.log_softmax(self.logits(obs), dim=-1)
         if action is None:
-            u = torch.rand(logits.shape[:-1], generator=generator)
-            cdf = logp_all.exp().cumsum(-1)
-            action = torch.searchsorted(cdf, u.unsqueeze(-1)).squeeze(-1).clamp_(max=self.n_choices - 1)
+            action = self._sample(logp_all, generator)
         logp = logp_all.gather(-1, action.unsqueeze(-1)).squeeze(-1).sum(-1)
-        entropy = -(logp_all.exp() * logp_all).sum(-1).sum(-1)
+        p = logp_all if entropy_grad else logp_all.detach()
+        entropy = -(p.exp() * p).sum(-1).sum(-1)
         return action, logp, entropy, self.value(obs)
+
+    def sample(self, obs: torch.Tensor, generator: torch.Generator | None = None):
+        """(action, log-prob, value) of a sampled action: :meth:`act` without the entropy, which a
+        rollout step does not use (the same random draws and values, slightly less time per decision)."""
+        logp_all = torch.log_softmax(self.logits(obs), dim=-1)
+        action = self._sample(logp_all, generator)
+        return action, logp_all.gather(-1, action.unsqueeze(-1)).squeeze(-1).sum(-1), self.value(obs)
+
+    def _sample(self, logp_all: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
+        # Inverse-CDF sampling with the run's own generator (torch.multinomial draws differently).
+        u = torch.rand(logp_all.shape[:-1], generator=generator)
+        cdf = logp_all.exp().cumsum(-1)
+        return torch.searchsorted(cdf, u.unsqueeze(-1)).squeeze(-1).clamp_(max=self.n_choices - 1)
 
     def greedy(self, obs: torch.Tensor) -> torch.Tensor:
         return self.logits(obs).argmax(-1)

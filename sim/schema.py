@@ -20,6 +20,23 @@ Fleet = Annotated[int, Field(ge=1)] | Annotated[str, Field(pattern=r"^\d+(\.\d+)
 NEIGHBORS_CAPPED = r"^min\(\s*[1-9]\d*\s*,\s*n\s*-\s*1\s*\)$"
 
 
+def quoted_fleets(v: object) -> object:
+    """A per-fleet mapping with its quoted numbers of vehicles as numbers: params.yaml quotes every key
+    of a mapping that also has text keys ("1.25x", "default"), which config.load requires for DVC's sake."""
+    if isinstance(v, dict):
+        return {int(k) if isinstance(k, str) and k.isdigit() else k: r for k, r in v.items()}
+    return v
+
+
+def per_fleet(mapping: dict, fleet: int | None, spec: int | str | None = None):
+    """A per-fleet mapping's value for a fleet of ``fleet`` vehicles written ``spec`` in ``eval.fleets``:
+    the entry for the size as written, then for the number of vehicles, then ``default``; else None."""
+    for key in (spec, fleet, "default"):
+        if key is not None and key in mapping:
+            return mapping[key]
+    return None
+
+
 # ---------------------------------------------------------------------------- sim
 class SimParams(Section):
     horizon_s: PosInt = 36_000                  # T, steps (seconds) per episode
@@ -52,30 +69,22 @@ class SimParams(Section):
     @field_validator("dispatch_ratio", mode="before")
     @classmethod
     def _quoted_fleets(cls, v: object) -> object:
-        # A quoted number of vehicles is that number: params.yaml quotes every key of a mapping that
-        # also has text keys ("1.25x", "default"), which config.load requires for DVC's sake.
-        if isinstance(v, dict):
-            return {int(k) if isinstance(k, str) and k.isdigit() else k: r for k, r in v.items()}
-        return v
+        return quoted_fleets(v)
 
     def dispatch_ratio_for(self, fleet: int, spec: int | str | None = None) -> float:
         """dpr for a fleet of ``fleet`` vehicles, given as ``spec`` (e.g. "1.25x"; default: the number).
 
-        A mapping is looked up by the size as written in ``eval.fleets``, then by the number of
-        vehicles, then its ``default``; a fleet missing from all three is a UserError.
+        A mapping is looked up as :func:`per_fleet` says; a fleet it does not serve is a UserError.
         """
-        if isinstance(self.dispatch_ratio, dict):
-            if spec is not None and spec in self.dispatch_ratio:
-                return float(self.dispatch_ratio[spec])
-            if fleet not in self.dispatch_ratio and "default" in self.dispatch_ratio:
-                return float(self.dispatch_ratio["default"])
-            if fleet not in self.dispatch_ratio:
-                from common.errors import UserError
+        if not isinstance(self.dispatch_ratio, dict):
+            return float(self.dispatch_ratio)
+        ratio = per_fleet(self.dispatch_ratio, fleet, spec)
+        if ratio is None:
+            from common.errors import UserError
 
-                raise UserError(f"sim.dispatch_ratio: no ratio for fleet {fleet}; expected one of "
-                                f"{sorted(map(str, self.dispatch_ratio))} or a single number")
-            return float(self.dispatch_ratio[fleet])
-        return float(self.dispatch_ratio)
+            raise UserError(f"sim.dispatch_ratio: no ratio for fleet {fleet}; expected one of "
+                            f"{sorted(map(str, self.dispatch_ratio))} or a single number")
+        return float(ratio)
 
     @model_validator(mode="after")
     def _whole_intervals(self) -> "SimParams":
@@ -163,8 +172,12 @@ class SweepParams(Section):
 
 class PPOParams(Section):
     profile: Literal["default", "paper", "smoke"] = "default"
-    # Overrides of the profile's values (None: keep the profile's), see sim/ppo.py.
-    iterations: PosInt | None = None
+    # Overrides of the profile's values (None: keep the profile's), see sim/train.py.
+    # iterations of the train stage's policies: one number, or one per fleet size as sim.dispatch_ratio
+    # (a mapping's "default" serves the fleets it does not list; a fleet it does not serve gets the
+    # profile's). Training is the same run whatever the budget (no learning-rate annealing), so a smaller
+    # one stops the same run earlier. The sweep's budgets are ppo.sweep's.
+    iterations: PosInt | dict[Fleet | Literal["default"], PosInt] | None = None
     episodes_per_iteration: PosInt | None = None
     epochs: PosInt | None = None
     minibatch: PosInt | None = None
@@ -178,5 +191,14 @@ class PPOParams(Section):
     # The rollouts stay on the CPU: one small batch per decision gains nothing from a GPU.
     device: Literal["auto", "cpu", "cuda"] = "auto"
     sweep: SweepParams = SweepParams()
+
+    @field_validator("iterations", mode="before")
+    @classmethod
+    def _quoted_fleets(cls, v: object) -> object:
+        return quoted_fleets(v)
+
+    def iterations_for(self, fleet: int | None, spec: int | str | None = None) -> int | None:
+        """``iterations`` for the train stage's policy of a fleet (see :func:`per_fleet`); None: the profile's."""
+        return per_fleet(self.iterations, fleet, spec) if isinstance(self.iterations, dict) else self.iterations
 
 

@@ -329,7 +329,9 @@ def train(
     # ``learner``, the same network on config.device (itself on the CPU), synced after each update.
     device = torch.device(config.device)
     learner = agent if device.type == "cpu" else copy.deepcopy(agent).to(device)
-    opt = torch.optim.Adam(learner.parameters(), lr=config.lr, eps=1e-5)
+    # foreach: one kernel per step for all the tensors, the same numbers as the per-tensor loop (checked
+    # bit for bit), and faster on the CPU, where torch's default is the loop.
+    opt = torch.optim.Adam(learner.parameters(), lr=config.lr, eps=1e-5, foreach=True)
     gen = torch.Generator().manual_seed(seed)
     obs_rms = RunningMeanStd((enc.obs_dim,)) if config.norm_obs else None
     ret_rms = RunningMeanStd(()) if config.norm_reward else None
@@ -411,7 +413,7 @@ def train(
                 obs_rms.update(obs)
             o = normalize_obs(obs, obs_rms)
             with torch.no_grad():
-                a, logp, _, value = agent.act(torch.from_numpy(o), generator=gen)
+                a, logp, value = agent.sample(torch.from_numpy(o), generator=gen)
             obs, reward, term, trunc, info = env.step(a.numpy())
             if ret_rms is not None:
                 ret = ret * config.gamma + reward
@@ -440,7 +442,7 @@ def train(
             perm = torch.randperm(T * B, generator=gen)
             for lo in range(0, T * B, config.minibatch):
                 mb = perm[lo : lo + config.minibatch].to(device)
-                _, new_logp, entropy, new_v = learner.act(b_obs[mb], b_act[mb])
+                _, new_logp, entropy, new_v = learner.act(b_obs[mb], b_act[mb], entropy_grad=config.ent_coef != 0)
                 log_ratio = new_logp - b_logp[mb]
                 ratio = log_ratio.exp()
                 mb_adv = b_adv[mb]
@@ -531,12 +533,13 @@ def sweep_iterations(ppo, warm: bool = False) -> int:
     return fine if warm else scratch
 
 
-def resolve_config(ppo, iterations: int | None = None) -> PPOConfig:
-    """The explicit settings of a run: ``ppo.profile``, then the section's non-null overrides,
-    then ``iterations`` (the sweep's ``ppo.sweep.iterations``) when given, and the device."""
+def resolve_config(ppo, iterations: int | None = None, fleet: int | None = None,
+                   fleet_spec: int | str | None = None) -> PPOConfig:
+    """The explicit settings of a run: ``ppo.profile``, then the section's non-null overrides
+    (``ppo.iterations`` for ``fleet``, as written ``fleet_spec``: it may give one per fleet), then
+    ``iterations`` (the sweep's budgets) when given, and the device."""
     overrides = ppo.model_dump(include=set(OVERRIDABLE))
-    if iterations is not None:
-        overrides["iterations"] = iterations
+    overrides["iterations"] = ppo.iterations_for(fleet, fleet_spec) if iterations is None else iterations
     overrides["device"] = resolve_device(ppo.device)
     return PPOConfig.from_profile(ppo.profile, **overrides)
 
@@ -557,7 +560,7 @@ def _job_setup(job: dict):
     from sim.scenario import load_model_dir
 
     params = params_mod.load(job["params_file"])
-    config = resolve_config(params.ppo, job.get("iterations"))
+    config = resolve_config(params.ppo, job.get("iterations"), job["fleet"], job.get("fleet_spec"))
     scenario = load_model_dir(job["model_dir"], fleet=job["fleet"])
     spec = spec_from_params(params, job["fleet"], job["alpha"], job.get("fleet_spec"))
     scenario.check_horizon(spec.horizon_s)  # a horizon beyond a multi-bin model's span fails here

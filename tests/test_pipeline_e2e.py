@@ -34,7 +34,7 @@ SMALL = {
     "ppo.profile": "smoke",
     "ppo.sweep.alphas": [1.0, 100.0],
     "ppo.sweep.iterations": 2,
-    "ppo.seeds": 2,  # the across-seed statistics need two; the full default (3) adds nothing here
+    "ppo.seeds": 2,  # the across-seed statistics need two (the default's, written here so that the test keeps them)
     "eval.episodes": 2,
 }
 PAPER_FUNNEL = pl.read_csv(PAPER_DIR / "cleaning_funnel_dec2019.csv")["rows_remaining"].to_list()

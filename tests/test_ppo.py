@@ -240,6 +240,42 @@ def test_training_on_cuda_writes_a_policy_that_acts_on_the_cpu(tmp_path, scenari
     assert res.arrivals == len(arr[0].time)
 
 
+def test_the_main_budget_may_be_given_per_fleet_as_written_then_by_vehicles_then_default():
+    from sim.schema import PPOParams
+    from sim.train import resolve_config
+
+    per_fleet = PPOParams(iterations={"1000": 700, "600": 300})  # as params.yaml writes it: keys quoted
+    assert per_fleet.iterations == {1000: 700, 600: 300}
+    assert [resolve_config(per_fleet, fleet=m, fleet_spec=m).iterations for m in (1000, 600)] == [700, 300]
+    assert resolve_config(per_fleet, fleet=2128, fleet_spec="1.25x").iterations == 800  # unlisted: the profile's
+    assert resolve_config(per_fleet).iterations == 800
+    mixed = PPOParams(iterations={"1.25x": 50, "600": 30, "default": 9})
+    assert resolve_config(mixed, fleet=600, fleet_spec="1.25x").iterations == 50  # the size as written first
+    assert resolve_config(mixed, fleet=600, fleet_spec=600).iterations == 30
+    assert resolve_config(mixed, fleet=999, fleet_spec=999).iterations == 9
+    assert resolve_config(mixed, iterations=4, fleet=600).iterations == 4  # the sweep's budget wins
+    assert resolve_config(PPOParams(iterations=5), fleet=600).iterations == 5  # one number: every fleet
+    for bad in ({"600": 0}, {"six hundred": 3}, {"600": 2.5}):
+        with pytest.raises(ValueError, match="iterations"):
+            PPOParams(iterations=bad)
+
+
+def test_a_per_fleet_budget_reaches_each_fleets_training_job(tmp_path, scenario):
+    import config
+    from sim.train import _job_setup
+
+    model = write_model_dir(scenario, tmp_path / "model")
+    params = yaml.safe_load((REPO / "params.yaml").read_text())
+    params["eval"]["fleets"] = [scenario.fleet, 2 * scenario.fleet]
+    params["sim"].update(horizon_s=SPEC.horizon_s, neighbors=SPEC.neighbors, dispatch_ratio=SPEC.dispatch_ratio)
+    params["ppo"].update(profile="smoke", iterations={str(scenario.fleet): 7})
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
+    assert config.load(tmp_path / "params.yaml").ppo.iterations == {scenario.fleet: 7}
+    job = {"params_file": str(tmp_path / "params.yaml"), "model_dir": str(model), "alpha": 10.0}
+    budgets = [_job_setup({**job, "fleet": m, "fleet_spec": m})[1].iterations for m in params["eval"]["fleets"]]
+    assert budgets == [7, 2]  # the listed fleet's, and the smoke profile's for the other
+
+
 def test_the_sweep_budget_is_the_profiles_sweep_iterations_unless_given():
     from sim.schema import PPOParams
     from sim.train import resolve_config, sweep_iterations

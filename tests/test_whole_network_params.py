@@ -97,7 +97,7 @@ def test_a_sweep_that_starts_from_the_train_stages_policy_needs_its_fleet_and_se
     with pytest.raises(UserError, match=r"ppo.sweep.fleet \(600\) is not among eval.fleets \(1.25x\)"):
         _params(eval__fleets=["1.25x"], ppo__sweep__fleet=600)
     with pytest.raises(UserError, match=r"ppo.sweep.seeds \(4\) is more than ppo.seeds \(3\)"):
-        _params(ppo__sweep__seeds=4)
+        _params(ppo__seeds=3, ppo__sweep__seeds=4)
     # Every alpha above the top-level one trains from scratch with "below": nothing starts from the train stage.
     assert _params(eval__fleets=["1.25x"], ppo__sweep__fleet=600, ppo__sweep__alphas=[100.0, 1000.0]).sweep_fleet == 600
     with pytest.raises(UserError, match="ppo.sweep.fleet"):
