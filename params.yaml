@@ -103,7 +103,7 @@ ppo:
     iterations: null               # from scratch; null: the profile's sweep budget (default: 400, half the main policies' 800; paper and smoke: their own)
     warm_start: below              # below (alphas under the top-level alpha fine-tune the train stage's policy; that alpha is it) | all | none (all from scratch, the paper's way)
     warm_iterations: null          # per fine-tuning; null: the profile's (default: 100; others a quarter of their iterations)
-    seeds: 1                       # training seeds per alpha (one: six alphas at three seeds would not fit the 30-minute budget)
+    seeds: 1                       # training seeds per alpha (one: each more seed adds the sweep's minutes again, beyond the 30-minute budget)
 
 ray:                               # fan-out of training runs and evaluations as Ray tasks (sim/fanout.py)
   workers: 2                       # tasks at a time on the local Ray, one core each (1: no Ray, everything in the stage's process)

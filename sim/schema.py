@@ -186,7 +186,7 @@ class PPOParams(Section):
     validation_episodes: PosInt | None = None
     # Training seeds per fleet: seed, seed + 1, ... (the top-level seed first); the evaluation reports
     # each and intervals across them (sim/seeds.py).
-    seeds: Annotated[int, Field(ge=1, le=100)] = 3
+    seeds: Annotated[int, Field(ge=1, le=100)] = 2
     # Where PPO's gradient steps run: auto is cuda when PyTorch sees a GPU, else cpu (sim/train.py).
     # The rollouts stay on the CPU: one small batch per decision gains nothing from a GPU.
     device: Literal["auto", "cpu", "cuda"] = "auto"

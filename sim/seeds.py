@@ -7,8 +7,8 @@ their library is rliable), :func:`across_seeds` reports, per metric:
 
 * ``mean``: the mean over seeds and episodes;
 * ``ci95_seeds``: the 95% bootstrap interval of the mean of the S seed means, resampling seeds
-  (what another training run would give; with 3 seeds it cannot be narrower than the spread of
-  the seeds, and it is coarse: 3 seeds have 10 distinct resamples);
+  (what another training run would give; with 2 or 3 seeds it cannot be narrower than the spread of
+  the seeds, and it is coarse: 2 seeds have 3 distinct resamples, 3 seeds 10);
 * ``ci95_seeds_episodes``: the two-way bootstrap interval of the grand mean, resampling seeds and
   episodes independently (Owen's pigeonhole bootstrap: both the training run and the passengers
   are random draws); with one seed, over episodes only;

@@ -93,7 +93,8 @@ PROFILES: dict[str, dict] = {
     # 13,322 / 13,439 mi in 440 s (linear lr annealing on top: 0.394 / 0.585 min, not adopted).
     # 800 iterations: at fleet 1,000 PPO needs them to beat MaxWeight on wait as well as on EVMT
     # (three seeds: paired difference in total wait -6,849 min [-11,459, -2,122] at 800 iterations,
-    # -3,381 [-7,474, +48] at 600, +2,129 [-221, +4,898] at 400).
+    # -3,381 [-7,474, +48] at 600, +2,129 [-221, +4,898] at 400). The default run's params.yaml stops
+    # sooner where that keeps the same result (ppo.iterations per fleet; see README, "Results").
     "default": dict(iterations=800, episodes_per_iteration=8, epochs=2, minibatch=256, lr=1e-3,
                     checkpoint_every=10),
     # For tests: seconds, not minutes.

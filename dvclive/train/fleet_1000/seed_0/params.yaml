@@ -1,5 +1,5 @@
 profile: default
-iterations: 800
+iterations: 700
 episodes_per_iteration: 8
 epochs: 2
 minibatch: 256
