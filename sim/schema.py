@@ -152,15 +152,28 @@ class RayParams(Section):
 class SweepParams(Section):
     alphas: list[NonNegFloat] = [0.01, 0.1, 1.0, 10.0, 100.0, 1000.0]
     fleet: Fleet | None = None         # None: the first of eval.fleets (vehicles, or e.g. "1.25x")
-    iterations: PosInt | None = None   # None: the profile's sweep budget (sim.train.SWEEP_ITERATIONS)
+    # Iterations of a policy from scratch; None: the profile's sweep budget (sim.train.SWEEP_ITERATIONS).
+    # One number, or one per fleet as ppo.iterations (the sweep's fleet looked up; unlisted: the profile's).
+    iterations: PosInt | dict[Fleet | Literal["default"], PosInt] | None = None
     # Which alphas start from the train stage's policy (fleet ppo.sweep.fleet, same seed) instead of
     # from scratch: below (the alphas under the top-level alpha fine-tune it; that alpha itself is it),
     # all (every alpha fine-tunes it), none (every alpha from scratch, the paper's way). See sim/sweep.py.
     warm_start: Literal["below", "all", "none"] = "below"
-    warm_iterations: PosInt | None = None  # iterations of a fine-tuning; None: the profile's (sim.train.SWEEP_ITERATIONS)
+    # Iterations of a fine-tuning, as ``iterations``; None: the profile's (sim.train.SWEEP_ITERATIONS).
+    warm_iterations: PosInt | dict[Fleet | Literal["default"], PosInt] | None = None
     # Training seeds per alpha: one by default (the sweep's six policies already take about a third
     # of the default run); the train stage's policies get ``ppo.seeds``.
     seeds: Annotated[int, Field(ge=1, le=100)] = 1
+
+    @field_validator("iterations", "warm_iterations", mode="before")
+    @classmethod
+    def _quoted_fleets(cls, v: object) -> object:
+        return quoted_fleets(v)
+
+    def iterations_for(self, fleet: int | None, spec: int | str | None = None, warm: bool = False) -> int | None:
+        """``warm_iterations`` (``warm``) or ``iterations`` for the sweep's fleet; None: the profile's."""
+        given = self.warm_iterations if warm else self.iterations
+        return per_fleet(given, fleet, spec) if isinstance(given, dict) else given
 
     @field_validator("alphas")
     @classmethod

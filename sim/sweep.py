@@ -99,7 +99,8 @@ def main() -> None:
     scenario = load_model_dir(MODEL_DIR)  # for the fleet's size now, and for the evaluation after training
     fleet = fleets.resolve([spec], scenario, params.sim.horizon_s)[spec]
     starts = {a: start(a, params.alpha, sw.warm_start) for a in sw.alphas}
-    budget = {"scratch": sweep_iterations(params.ppo), "warm": sweep_iterations(params.ppo, warm=True), "main": 0}
+    budget = {"scratch": sweep_iterations(params.ppo, False, fleet, spec),
+              "warm": sweep_iterations(params.ppo, True, fleet, spec), "main": 0}
     jobs = [{"params_file": "params.yaml", "model_dir": str(MODEL_DIR), "fleet": fleet, "fleet_spec": spec,
              "alpha": a, "seed": s, "out": str(run_dir(alpha_dir(a), fleet, s)), "iterations": budget[starts[a]],
              **({"init": str(main_policy(fleet, s))} if starts[a] == "warm" else {})}

@@ -519,14 +519,15 @@ def resolve_device(device: str) -> str:
     return device
 
 
-def sweep_iterations(ppo, warm: bool = False) -> int:
+def sweep_iterations(ppo, warm: bool = False, fleet: int | None = None, fleet_spec: int | str | None = None) -> int:
     """The sweep's iterations per policy from scratch (or, ``warm``, per fine-tuning of the train
-    stage's policy): ``ppo.sweep.iterations`` (``warm_iterations``), else the profile's budget.
+    stage's policy) at ``fleet`` vehicles, written ``fleet_spec``: ``ppo.sweep.iterations``
+    (``warm_iterations``; either may give one per fleet), else the profile's budget.
 
     ``ppo.iterations`` (the main policies' budget) does not change it, so that the sweep's
     settings are ``ppo.profile`` and ``ppo.sweep`` alone (its params in dvc.yaml).
     """
-    given = ppo.sweep.warm_iterations if warm else ppo.sweep.iterations
+    given = ppo.sweep.iterations_for(fleet, fleet_spec, warm=warm)
     if given is not None:
         return given
     own = PROFILES[ppo.profile]["iterations"]

@@ -294,6 +294,12 @@ def test_the_sweep_budget_is_the_profiles_sweep_iterations_unless_given():
     assert sweep_iterations(PPOParams(sweep={"warm_iterations": 9}), warm=True) == 9
     assert sweep_iterations(PPOParams(profile="paper"), warm=True) == 500
     assert sweep_iterations(PPOParams(profile="smoke"), warm=True) == 1
+    # Per fleet, as ppo.iterations: the sweep's fleet as written, then its vehicles, then default, then the profile's.
+    per_fleet = PPOParams(sweep={"iterations": {"1.25x": 150, "default": 300}, "warm_iterations": {"1.25x": 50}})
+    assert sweep_iterations(per_fleet, False, 2128, "1.25x") == 150
+    assert sweep_iterations(per_fleet, True, 2128, "1.25x") == 50
+    assert sweep_iterations(per_fleet, False, 1000, 1000) == 300
+    assert sweep_iterations(per_fleet, True, 1000, 1000) == 100
 
 
 def test_where_each_sweep_policy_starts():
