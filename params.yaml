@@ -87,8 +87,8 @@ eval:
   replay_trip_time: model          # with replay: model (passengers ride t_ij = d_ij / speed) | recorded (their recorded trip times)
 
 ppo:
-  profile: default                 # default (800 iterations, ~11 min per policy two at a time; the sweep 400) | paper (the paper's Table 3) | smoke (tests)
-  iterations: {"1000": 700, "600": 300, "1.25x": 400}  # the train stage's, per fleet as eval.fleets writes it (keys quoted; unlisted: the profile's; "1.25x": the whole network's 45-min run), or one number, e.g. -S ppo.iterations=800; null: the profile's
+  profile: default                 # default (800 iterations; fleets 1000 / 600 / "1.25x": 700 / 300 / 400; the sweep 400) | paper (the paper's Table 3) | smoke (tests)
+  iterations: null                 # null keeps the profile's; one number (e.g. -S ppo.iterations=800), or one per fleet as eval.fleets writes it ({"600": 400}, keys quoted; unlisted: the profile's)
   episodes_per_iteration: null     # each iteration runs this many whole 10-hour episodes (360 decisions each)
   epochs: null
   minibatch: null
@@ -100,9 +100,9 @@ ppo:
   sweep:                           # the paper's trade-off: one PPO policy per alpha at one fleet size
     alphas: [0.01, 0.1, 1, 10, 100, 1000]
     fleet: null                    # null: the first of eval.fleets (vehicles, or e.g. "1.25x")
-    iterations: {"1.25x": 150}     # from scratch, per fleet as ppo.iterations or one number; unlisted and null: the profile's sweep budget (default: 400, half the main policies' 800; paper and smoke: their own)
+    iterations: null               # from scratch (one number, or per fleet as ppo.iterations); null: the profile's sweep budget (default: 400, "1.25x" 150; paper and smoke: their own)
     warm_start: below              # below (alphas under the top-level alpha fine-tune the train stage's policy; that alpha is it) | all | none (all from scratch, the paper's way)
-    warm_iterations: {"1.25x": 50} # per fine-tuning, as iterations; unlisted and null: the profile's (default: 100; others a quarter of their iterations)
+    warm_iterations: null          # per fine-tuning, as iterations; null: the profile's (default: 100, "1.25x" 50; others a quarter of their iterations)
     seeds: 1                       # training seeds per alpha (one: each more seed adds the sweep's minutes again, beyond the 30-minute budget)
 
 ray:                               # fan-out of training runs and evaluations as Ray tasks (sim/fanout.py)

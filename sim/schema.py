@@ -152,7 +152,8 @@ class RayParams(Section):
 class SweepParams(Section):
     alphas: list[NonNegFloat] = [0.01, 0.1, 1.0, 10.0, 100.0, 1000.0]
     fleet: Fleet | None = None         # None: the first of eval.fleets (vehicles, or e.g. "1.25x")
-    # Iterations of a policy from scratch; None: the profile's sweep budget (sim.train.SWEEP_ITERATIONS).
+    # Iterations of a policy from scratch; None: the profile's sweep budget (sim.train.SWEEP_ITERATIONS,
+    # SWEEP_FLEET_ITERATIONS).
     # One number, or one per fleet as ppo.iterations (the sweep's fleet looked up; unlisted: the profile's).
     iterations: PosInt | dict[Fleet | Literal["default"], PosInt] | None = None
     # Which alphas start from the train stage's policy (fleet ppo.sweep.fleet, same seed) instead of
@@ -188,8 +189,7 @@ class PPOParams(Section):
     # Overrides of the profile's values (None: keep the profile's), see sim/train.py.
     # iterations of the train stage's policies: one number, or one per fleet size as sim.dispatch_ratio
     # (a mapping's "default" serves the fleets it does not list; a fleet it does not serve gets the
-    # profile's). Training is the same run whatever the budget (no learning-rate annealing), so a smaller
-    # one stops the same run earlier. The sweep's budgets are ppo.sweep's.
+    # profile's budget for it, sim.train.FLEET_ITERATIONS). The sweep's budgets are ppo.sweep's.
     iterations: PosInt | dict[Fleet | Literal["default"], PosInt] | None = None
     episodes_per_iteration: PosInt | None = None
     epochs: PosInt | None = None

@@ -72,6 +72,7 @@ from sim import seeds
 from sim.agent import Agent, RunningMeanStd, load_checkpoint, normalize_obs, save_checkpoint
 from sim.objective import Objective
 from sim.policies.ppo import run_dir
+from sim.schema import per_fleet
 
 #: Values every profile shares. gamma and the 2 x 256 tanh networks are the paper's (Section 5.3,
 #: Table 3); the rest are CleanRL's PPO defaults, except ent_coef (see the module docstring).
@@ -93,8 +94,8 @@ PROFILES: dict[str, dict] = {
     # 13,322 / 13,439 mi in 440 s (linear lr annealing on top: 0.394 / 0.585 min, not adopted).
     # 800 iterations: at fleet 1,000 PPO needs them to beat MaxWeight on wait as well as on EVMT
     # (three seeds: paired difference in total wait -6,849 min [-11,459, -2,122] at 800 iterations,
-    # -3,381 [-7,474, +48] at 600, +2,129 [-221, +4,898] at 400). The default run's params.yaml stops
-    # sooner where that keeps the same result (ppo.iterations per fleet; see README, "Results").
+    # -3,381 [-7,474, +48] at 600, +2,129 [-221, +4,898] at 400). Some fleets stop sooner
+    # (FLEET_ITERATIONS).
     "default": dict(iterations=800, episodes_per_iteration=8, epochs=2, minibatch=256, lr=1e-3,
                     checkpoint_every=10),
     # For tests: seconds, not minutes.
@@ -110,6 +111,17 @@ PROFILES: dict[str, dict] = {
 #: main policy fine-tuned 100 iterations to alpha = 0.01 / 0.1 / 1 waited 0.376 / 0.467 / 0.318 times
 #: as long as MaxWeight (the paper's 0.37 / 0.53 / 0.62), in a quarter of the time from scratch.
 SWEEP_ITERATIONS: dict[str, tuple[int, int]] = {"default": (400, 100)}
+
+#: A profile's budgets for particular fleets, as ``eval.fleets`` writes them (the others: the profile's
+#: ``iterations``), so that its runs fit their time. Training is one run whatever its length (the
+#: learning rate is not annealed), so a smaller budget stops the same run earlier. The default run's
+#: fleets: at 1,000 vehicles seed 0 kept iteration 640 of 800 and seed 1 670 of 700 (800 of 800); at
+#: 600, 300 iterations already wait 0.57 of MaxWeight's time (README, "Results"); with both, two seeds
+#: train in about 11 minutes on 2 cores. "1.25x" is the whole network's run (``fit.top_zones: all``,
+#: README, "The whole network"), which has to fit 45 minutes.
+FLEET_ITERATIONS: dict[str, dict[int | str, int]] = {"default": {1000: 700, 600: 300, "1.25x": 400}}
+#: The sweep's budgets (from scratch, fine-tuning) for particular fleets, as :data:`FLEET_ITERATIONS`.
+SWEEP_FLEET_ITERATIONS: dict[str, dict[int | str, tuple[int, int]]] = {"default": {"1.25x": (150, 50)}}
 
 #: The ``ppo`` params keys that override a profile's value when not null.
 OVERRIDABLE = ("iterations", "episodes_per_iteration", "epochs", "minibatch", "lr", "checkpoint_every",
@@ -531,17 +543,22 @@ def sweep_iterations(ppo, warm: bool = False, fleet: int | None = None, fleet_sp
     if given is not None:
         return given
     own = PROFILES[ppo.profile]["iterations"]
-    scratch, fine = SWEEP_ITERATIONS.get(ppo.profile, (own, max(1, own // 4)))
+    scratch, fine = per_fleet(SWEEP_FLEET_ITERATIONS.get(ppo.profile, {}), fleet, fleet_spec) \
+        or SWEEP_ITERATIONS.get(ppo.profile, (own, max(1, own // 4)))
     return fine if warm else scratch
 
 
 def resolve_config(ppo, iterations: int | None = None, fleet: int | None = None,
                    fleet_spec: int | str | None = None) -> PPOConfig:
-    """The explicit settings of a run: ``ppo.profile``, then the section's non-null overrides
-    (``ppo.iterations`` for ``fleet``, as written ``fleet_spec``: it may give one per fleet), then
-    ``iterations`` (the sweep's budgets) when given, and the device."""
+    """The explicit settings of a run: ``ppo.profile`` (its budget for ``fleet``, as written
+    ``fleet_spec``: :data:`FLEET_ITERATIONS`), then the section's non-null overrides (``ppo.iterations``
+    may give one per fleet), then ``iterations`` (the sweep's budgets) when given, and the device."""
     overrides = ppo.model_dump(include=set(OVERRIDABLE))
-    overrides["iterations"] = ppo.iterations_for(fleet, fleet_spec) if iterations is None else iterations
+    if iterations is None:
+        iterations = ppo.iterations_for(fleet, fleet_spec)
+    if iterations is None:
+        iterations = per_fleet(FLEET_ITERATIONS.get(ppo.profile, {}), fleet, fleet_spec)
+    overrides["iterations"] = iterations
     overrides["device"] = resolve_device(ppo.device)
     return PPOConfig.from_profile(ppo.profile, **overrides)
 
