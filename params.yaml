@@ -87,7 +87,7 @@ eval:
   replay_trip_time: model          # with replay: model (passengers ride t_ij = d_ij / speed) | recorded (their recorded trip times)
 
 ppo:
-  profile: default                 # default (800 iterations; fleets 1000 / 600 / "1.25x": 700 / 300 / 400; the sweep 400) | paper (the paper's Table 3) | smoke (tests)
+  profile: default                 # default (800 iterations, fleets 1000 / 600: 700 / 300; the sweep 400, "1.25x" 150) | paper (the paper's Table 3) | smoke (tests)
   iterations: null                 # null keeps the profile's; one number (e.g. -S ppo.iterations=800), or one per fleet as eval.fleets writes it ({"600": 400}, keys quoted; unlisted: the profile's)
   episodes_per_iteration: null     # each iteration runs this many whole 10-hour episodes (360 decisions each)
   epochs: null

@@ -117,10 +117,11 @@ SWEEP_ITERATIONS: dict[str, tuple[int, int]] = {"default": (400, 100)}
 #: learning rate is not annealed), so a smaller budget stops the same run earlier. The default run's
 #: fleets: at 1,000 vehicles seed 0 kept iteration 640 of 800 and seed 1 670 of 700 (800 of 800); at
 #: 600, 300 iterations already wait 0.57 of MaxWeight's time (README, "Results"); with both, two seeds
-#: train in about 11 minutes on 2 cores. "1.25x" is the whole network's run (``fit.top_zones: all``,
-#: README, "The whole network"), which has to fit 45 minutes.
-FLEET_ITERATIONS: dict[str, dict[int | str, int]] = {"default": {1000: 700, 600: 300, "1.25x": 400}}
+#: train in about 11 minutes on 2 cores.
+FLEET_ITERATIONS: dict[str, dict[int | str, int]] = {"default": {1000: 700, 600: 300}}
 #: The sweep's budgets (from scratch, fine-tuning) for particular fleets, as :data:`FLEET_ITERATIONS`.
+#: "1.25x" is the whole network's run (``fit.top_zones: all``; README, "The whole network"), which has
+#: to fit 45 minutes with its main policies' 800 iterations, each about 2.5 times a 20-zone one.
 SWEEP_FLEET_ITERATIONS: dict[str, dict[int | str, tuple[int, int]]] = {"default": {"1.25x": (150, 50)}}
 
 #: The ``ppo`` params keys that override a profile's value when not null.

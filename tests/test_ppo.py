@@ -248,7 +248,7 @@ def test_the_main_budget_may_be_given_per_fleet_as_written_then_by_vehicles_then
     assert per_fleet.iterations == {1000: 700, 600: 300}
     assert [resolve_config(per_fleet, fleet=m, fleet_spec=m).iterations for m in (1000, 600)] == [700, 300]
     assert resolve_config(per_fleet, fleet=2000, fleet_spec=2000).iterations == 800  # unlisted: the profile's
-    assert resolve_config(per_fleet, fleet=2128, fleet_spec="1.25x").iterations == 400  # the profile's for 1.25x
+    assert resolve_config(per_fleet, fleet=2128, fleet_spec="1.25x").iterations == 800
     assert resolve_config(per_fleet).iterations == 800
     mixed = PPOParams(iterations={"1.25x": 50, "600": 30, "default": 9})
     assert resolve_config(mixed, fleet=600, fleet_spec="1.25x").iterations == 50  # the size as written first
@@ -267,11 +267,11 @@ def test_the_default_profile_stops_sooner_at_the_fleets_it_names_and_other_profi
 
     sizes = {1000: 1000, 600: 600, "1.25x": 2128, 2000: 2000}  # as eval.fleets writes them: vehicles
     main = {spec: resolve_config(PPOParams(), fleet=m, fleet_spec=spec).iterations for spec, m in sizes.items()}
-    assert main == {1000: 700, 600: 300, "1.25x": 400, 2000: 800}  # consistency check of FLEET_ITERATIONS
+    assert main == {1000: 700, 600: 300, "1.25x": 800, 2000: 800}  # consistency check of FLEET_ITERATIONS
     assert {s: sweep_iterations(PPOParams(), False, m, s) for s, m in sizes.items()} == {1000: 400, 600: 400, "1.25x": 150, 2000: 400}
     assert sweep_iterations(PPOParams(), True, 2128, "1.25x") == 50 and sweep_iterations(PPOParams(), True, 1000, 1000) == 100
-    # "1.25x" is looked up as written: a fleet of 2,128 vehicles given as a number gets the profile's 800
-    assert resolve_config(PPOParams(), fleet=2128, fleet_spec=2128).iterations == 800
+    # "1.25x" is looked up as written: a fleet of 2,128 vehicles given as a number gets the profile's 400
+    assert sweep_iterations(PPOParams(), False, 2128, 2128) == 400
     for profile, budget in (("paper", 2000), ("smoke", 2)):
         assert profile not in FLEET_ITERATIONS
         assert {resolve_config(PPOParams(profile=profile), fleet=m, fleet_spec=s).iterations for s, m in sizes.items()} == {budget}
