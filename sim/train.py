@@ -121,7 +121,7 @@ SWEEP_ITERATIONS: dict[str, tuple[int, int]] = {"default": (400, 100)}
 FLEET_ITERATIONS: dict[str, dict[int | str, int]] = {"default": {1000: 700, 600: 300}}
 #: The sweep's budgets (from scratch, fine-tuning) for particular fleets, as :data:`FLEET_ITERATIONS`.
 #: "1.25x" is the whole network's run (``fit.top_zones: all``; README, "The whole network"), which has
-#: to fit 45 minutes with its main policies' 800 iterations, each about 2.5 times a 20-zone one.
+#: to fit 45 minutes with its main policies' 800 iterations, each about twice as long as a 20-zone one.
 SWEEP_FLEET_ITERATIONS: dict[str, dict[int | str, tuple[int, int]]] = {"default": {"1.25x": (150, 50)}}
 
 #: The ``ppo`` params keys that override a profile's value when not null.
