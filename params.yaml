@@ -95,7 +95,7 @@ ppo:
   lr: null
   checkpoint_every: null           # iterations between checkpoints (and validation against MaxWeight)
   validation_episodes: null
-  seeds: 2                         # training seeds per fleet (seed, seed + 1, ...); results are given per seed and across them (3: ~10 min more)
+  seeds: 2                         # training seeds per fleet (seed, seed + 1, ...); results are given per seed and across them (3: an estimated 6 min more)
   device: auto                     # gradient steps on cuda when PyTorch sees a GPU, else cpu (the CPU build here: cpu)
   sweep:                           # the paper's trade-off: one PPO policy per alpha at one fleet size
     alphas: [0.01, 0.1, 1, 10, 100, 1000]
