@@ -28,12 +28,15 @@ def quoted_fleets(v: object) -> object:
     return v
 
 
-def per_fleet(mapping: dict, fleet: int | None, spec: int | str | None = None):
-    """A per-fleet mapping's value for a fleet of ``fleet`` vehicles written ``spec`` in ``eval.fleets``:
-    the entry for the size as written, then for the number of vehicles, then ``default``; else None."""
+def per_fleet(value, fleet: int | None, spec: int | str | None = None):
+    """A per-fleet param's value for a fleet of ``fleet`` vehicles written ``spec`` in ``eval.fleets``:
+    ``value`` itself when it is one for every fleet (or None), else the mapping's entry for the size as
+    written, then for the number of vehicles, then ``default``; else None."""
+    if not isinstance(value, dict):
+        return value
     for key in (spec, fleet, "default"):
-        if key is not None and key in mapping:
-            return mapping[key]
+        if key is not None and key in value:
+            return value[key]
     return None
 
 
@@ -76,8 +79,6 @@ class SimParams(Section):
 
         A mapping is looked up as :func:`per_fleet` says; a fleet it does not serve is a UserError.
         """
-        if not isinstance(self.dispatch_ratio, dict):
-            return float(self.dispatch_ratio)
         ratio = per_fleet(self.dispatch_ratio, fleet, spec)
         if ratio is None:
             from common.errors import UserError
@@ -171,11 +172,6 @@ class SweepParams(Section):
     def _quoted_fleets(cls, v: object) -> object:
         return quoted_fleets(v)
 
-    def iterations_for(self, fleet: int | None, spec: int | str | None = None, warm: bool = False) -> int | None:
-        """``warm_iterations`` (``warm``) or ``iterations`` for the sweep's fleet; None: the profile's."""
-        given = self.warm_iterations if warm else self.iterations
-        return per_fleet(given, fleet, spec) if isinstance(given, dict) else given
-
     @field_validator("alphas")
     @classmethod
     def _alphas(cls, v: list) -> list:
@@ -209,9 +205,3 @@ class PPOParams(Section):
     @classmethod
     def _quoted_fleets(cls, v: object) -> object:
         return quoted_fleets(v)
-
-    def iterations_for(self, fleet: int | None, spec: int | str | None = None) -> int | None:
-        """``iterations`` for the train stage's policy of a fleet (see :func:`per_fleet`); None: the profile's."""
-        return per_fleet(self.iterations, fleet, spec) if isinstance(self.iterations, dict) else self.iterations
-
-

@@ -540,7 +540,7 @@ def sweep_iterations(ppo, warm: bool = False, fleet: int | None = None, fleet_sp
     ``ppo.iterations`` (the main policies' budget) does not change it, so that the sweep's
     settings are ``ppo.profile`` and ``ppo.sweep`` alone (its params in dvc.yaml).
     """
-    given = ppo.sweep.iterations_for(fleet, fleet_spec, warm=warm)
+    given = per_fleet(ppo.sweep.warm_iterations if warm else ppo.sweep.iterations, fleet, fleet_spec)
     if given is not None:
         return given
     own = PROFILES[ppo.profile]["iterations"]
@@ -556,7 +556,7 @@ def resolve_config(ppo, iterations: int | None = None, fleet: int | None = None,
     may give one per fleet), then ``iterations`` (the sweep's budgets) when given, and the device."""
     overrides = ppo.model_dump(include=set(OVERRIDABLE))
     if iterations is None:
-        iterations = ppo.iterations_for(fleet, fleet_spec)
+        iterations = per_fleet(ppo.iterations, fleet, fleet_spec)
     if iterations is None:
         iterations = per_fleet(FLEET_ITERATIONS.get(ppo.profile, {}), fleet, fleet_spec)
     overrides["iterations"] = iterations
