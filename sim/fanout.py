@@ -69,6 +69,12 @@ def _ray_running() -> bool:
 
 def _init(workers: int, address: str | None) -> None:
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # no telemetry: the machine may have no internet
+    # Relaying a worker's output makes Ray's driver create its tqdm_ray bar manager, which by default
+    # replaces builtins.print. A stage's own functions run as __main__, so cloudpickle sends them by
+    # value, defaults included; one whose default is the original print then fails to pickle ("not the
+    # same object as builtins.print") for every task submitted after the first relayed line. We draw
+    # no tqdm_ray bars, so the patch buys nothing.
+    os.environ["RAY_TQDM_PATCH_PRINT"] = "0"
     import ray
 
     cluster = cluster_address(address)

@@ -48,6 +48,29 @@ def test_ray_tasks_give_the_in_process_results_in_order_and_raise_the_tasks_own_
             fanout.run(fail_on_three, [1, 2, 3, 4], workers=2)
 
 
+def test_ray_leaves_print_alone_so_a_stages_functions_still_pickle():
+    """Ray's driver relays a worker's output through tqdm_ray, which by default replaces
+    builtins.print; a function of the stage's ``__main__`` (pickled by value) whose default
+    argument is the original print then fails to pickle for the next task ("not the same object as
+    builtins.print": a flaky `dvc exp run` in CI). The test calls what Ray's log thread calls,
+    so the race is taken out: the fan-out must keep print as it is."""
+    code = ("import builtins\n"
+            "from sim import fanout\n"
+            "def task(item, shared, log=print):\n"
+            "    log('worker', item, flush=True)\n"
+            "    return item\n"
+            "with fanout.session(workers=2):\n"
+            "    original = builtins.print\n"
+            "    from ray.experimental import tqdm_ray\n"
+            "    tqdm_ray.instance()\n"
+            "    assert builtins.print is original, 'Ray replaced builtins.print'\n"
+            "    assert fanout.run(task, [1, 2], workers=2) == [1, 2]\n")
+    env = {k: v for k, v in os.environ.items() if k not in ("RAY_ADDRESS", "RAY_TQDM_PATCH_PRINT")}
+    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True, text=True,
+                          check=False, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+
+
 def _parent(pid: int) -> int:
     """The parent of ``pid`` from /proc (0 when it has gone)."""
     try:
