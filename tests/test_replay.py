@@ -3,8 +3,9 @@
 * a known answer by hand: 2 zones, 3 held-out days of a 100 s window, episodes of 200 s;
 * the contract round trip (write, read, dtypes, bytes, the held-out split of pipeline/holdout.py);
 * bad files: a missing column, a wrong dtype, a file without its model.json entry: one-line errors;
-* the demand stage on the default sample city's inputs (/tmp/fresh4, skipped when absent) keeps
-  every existing model file byte for byte and adds the recorded trips;
+* the demand stage rerun on the inputs of a default run (the workspace named by
+  ``RIDEHAIL_DEFAULT_RUN``, skipped when unset) writes that run's model files byte for byte, and its
+  recorded trips are the held-out days of ``results/fit/holdout.json``;
 * a real month (../shared/data/real, skipped when absent): the data half, then replay episodes.
 """
 
@@ -13,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import datetime as dt
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -226,34 +228,37 @@ def test_a_table_without_its_entry_or_an_entry_without_its_table(tmp_path):
 
 
 # ------------------------------------------------------------------- the default sample city
-FRESH = Path("/tmp/fresh4")
+#: A workspace where the default `dvc repro` ran (e.g. a fresh clone after `make repro`).
+DEFAULT_RUN = Path(os.environ["RIDEHAIL_DEFAULT_RUN"]) if os.environ.get("RIDEHAIL_DEFAULT_RUN") else None
 STAGE_INPUTS = ("data/raw/manifest.json", "data/clean/trips.parquet", "data/zones/zones.csv",
                 "results/fit/selected_zones.json")
 
 
-@pytest.mark.skipif(not all((FRESH / f).is_file() for f in (*STAGE_INPUTS, "data/model/model.json")),
-                    reason=f"no default pipeline outputs at {FRESH}")
-def test_the_default_sample_city_keeps_its_model_files_byte_for_byte(tmp_path, monkeypatch):
+@pytest.mark.skipif(DEFAULT_RUN is None, reason="RIDEHAIL_DEFAULT_RUN (a workspace of the default run) not set")
+def test_the_demand_stage_rerun_on_a_default_runs_inputs_writes_its_model_byte_for_byte(tmp_path, monkeypatch):
     from pipeline import demand
 
+    run = DEFAULT_RUN
+    missing = [f for f in (*STAGE_INPUTS, "data/model/model.json") if not (run / f).is_file()]
+    assert not missing, f"RIDEHAIL_DEFAULT_RUN={run} lacks {missing}"
     for rel in STAGE_INPUTS:
         (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
-        shutil.copy2(FRESH / rel, tmp_path / rel)
-    shutil.copy2(REPO / "params.yaml", tmp_path / "params.yaml")
+        shutil.copy2(run / rel, tmp_path / rel)
+    shutil.copy2(run / "params.yaml", tmp_path / "params.yaml")
     monkeypatch.chdir(tmp_path)
     demand.main()
     for sub in ("model", "model_alt"):
-        for f in demand_model.FILES:
-            if f != demand_model.MODEL_FILE:
-                assert (tmp_path / "data" / sub / f).read_bytes() == (FRESH / "data" / sub / f).read_bytes(), (sub, f)
-        old = json.loads((FRESH / "data" / sub / "model.json").read_text())
-        new = json.loads((tmp_path / "data" / sub / "model.json").read_text())
-        assert list(new) == [*old, "recorded_trips"] and all(new[k] == old[k] for k in old), sub
+        names = sorted(f.name for f in (run / "data" / sub).iterdir())
+        assert sorted(f.name for f in (tmp_path / "data" / sub).iterdir()) == names, sub
+        assert demand_model.RECORDED_FILE in names or sub != "model"
+        for f in names:
+            assert (tmp_path / "data" / sub / f).read_bytes() == (run / "data" / sub / f).read_bytes(), (sub, f)
     rec = demand_model.read_recorded(tmp_path / "data" / "model")
-    holdout = json.loads((FRESH / "results/fit/holdout.json").read_text())["overall"]
+    model = json.loads((tmp_path / "data" / "model" / "model.json").read_text())
+    holdout = json.loads((run / "results/fit/holdout.json").read_text())["overall"]
     assert [d.isoformat() for d in rec.held_out_days] == holdout["held_out_days"]
     assert [d.isoformat() for d in rec.fit_days] == holdout["fit_days"]
-    assert rec.count == new["trips_between_zones"]
+    assert rec.count == model["trips_between_zones"]
     eps, info = replay_episodes(rec, Scenario.from_model(demand_model.read(tmp_path / "data" / "model")), 36_000)
     assert len(eps) == len(rec.held_out_days) and info["days_repeat"] is (len(rec.held_out_days) < 10)
     assert sum(a.count for a in eps) == 10 * int(rec.held_out.sum())
