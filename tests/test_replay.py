@@ -250,7 +250,6 @@ def test_the_demand_stage_rerun_on_a_default_runs_inputs_writes_its_model_byte_f
     for sub in ("model", "model_alt"):
         names = sorted(f.name for f in (run / "data" / sub).iterdir())
         assert sorted(f.name for f in (tmp_path / "data" / sub).iterdir()) == names, sub
-        assert demand_model.RECORDED_FILE in names or sub != "model"
         for f in names:
             assert (tmp_path / "data" / sub / f).read_bytes() == (run / "data" / sub / f).read_bytes(), (sub, f)
     rec = demand_model.read_recorded(tmp_path / "data" / "model")
