@@ -1,28 +1,41 @@
 # The pipeline: TLC trips -> calibrated demand model -> simulator evaluation -> reports.
-# Each stage is `python -m <package>.<stage>`; it reads its own params.yaml sections (listed under
-# `params`) and every stage loads the whole file through `config` (the "params layer" deps below).
-# `deps` cover every first-party module a stage imports and every file it reads: tests/test_structure.py
-# checks the imports from the source, tests/test_pipeline_e2e.py the files read under `dvc repro`.
-# Every output is `persist: true`: DVC would otherwise delete a stage's previous outputs before running
-# it, so a failed or killed stage would leave none. The stage itself replaces its whole set of outputs
-# as one unit when it succeeds (common/outputs.py), and a failure leaves the previous set in place.
+# Each stage is `python -m <package>.<stage>`; it reads the params.yaml keys listed under `params` and
+# nothing else of the file. `deps` cover every first-party module a stage imports and every file it reads
+# (tests/common/test_structure.py checks the imports from the source, the end-to-end tests the files read
+# under `dvc repro`): a data stage depends on common/ and pipeline/ only, a simulator stage on common/ and
+# sim/, a report on common/ and reports/. Every output is `persist: true`: DVC would otherwise delete a
+# stage's previous outputs before running it, so a failed or killed stage would leave none. The stage
+# itself replaces its whole set of outputs as one unit when it succeeds (common/outputs.py).
 stages:
   download:
     cmd: python -m pipeline.download
     deps:
-      - common
-      - config
+      - common/__init__.py
+      - common/errors.py
+      - common/io.py
+      - common/outputs.py
+      - common/params.py
+      - common/paths.py
+      - common/contracts/__init__.py
+      - common/contracts/demand_model.py
       - pipeline/__init__.py
-      - pipeline/schema.py
-      - sim/__init__.py
-      - sim/schema.py
-      - reports/__init__.py
-      - reports/schema.py
       - pipeline/download.py
-      - pipeline/http.py
-      - pipeline/tlc.py
       - pipeline/geo.py
-      - pipeline/samplecity
+      - pipeline/http.py
+      - pipeline/samplecity/__init__.py
+      - pipeline/samplecity/dates.py
+      - pipeline/samplecity/demand.py
+      - pipeline/samplecity/funnel.py
+      - pipeline/samplecity/geometry.py
+      - pipeline/samplecity/lookup.py
+      - pipeline/samplecity/month.py
+      - pipeline/samplecity/paper.py
+      - pipeline/samplecity/plan.py
+      - pipeline/samplecity/profile.py
+      - pipeline/samplecity/shapefile.py
+      - pipeline/samplecity/trips.py
+      - pipeline/schema.py
+      - pipeline/tlc.py
       - paper
     params:
       - seed
@@ -40,15 +53,17 @@ stages:
   clean:
     cmd: python -m pipeline.clean
     deps:
-      - common
-      - config
+      - common/__init__.py
+      - common/errors.py
+      - common/io.py
+      - common/outputs.py
+      - common/params.py
+      - common/paths.py
+      - common/contracts/__init__.py
+      - common/contracts/demand_model.py
       - pipeline/__init__.py
-      - pipeline/schema.py
-      - sim/__init__.py
-      - sim/schema.py
-      - reports/__init__.py
-      - reports/schema.py
       - pipeline/clean.py
+      - pipeline/schema.py
       - pipeline/tlc.py
       # one month's file, or the directory of one file per month of data.months
       - data/raw/trips.parquet
@@ -57,7 +72,7 @@ stages:
     params:
       - borough
       - clean
-      # the span of the bins is the pickup window kept; the bins themselves go on to fit in funnel.json
+      # the span of the bins is the pickup window kept; the bins go on to fit in funnel.json
       - demand.bins
     outs:
       - data/clean/trips.parquet:
@@ -72,16 +87,20 @@ stages:
   zones:
     cmd: python -m pipeline.zones
     deps:
-      - common
-      - config
+      - common/__init__.py
+      - common/errors.py
+      - common/io.py
+      - common/outputs.py
+      - common/params.py
+      - common/paths.py
+      - common/contracts/__init__.py
+      - common/contracts/demand_model.py
+      - common/contracts/fits.py
       - pipeline/__init__.py
+      - pipeline/geo.py
       - pipeline/schema.py
-      - sim/__init__.py
-      - sim/schema.py
-      - reports/__init__.py
-      - reports/schema.py
-      - pipeline/zones.py
       - pipeline/tlc.py
+      - pipeline/zones.py
       - data/raw/taxi_zones.zip
       - data/raw/taxi_zone_lookup.csv
     params:
@@ -97,20 +116,26 @@ stages:
       - results/zones/shapes.geojson:
           cache: false
           persist: true
+      - results/zones/distances.csv:
+          cache: false
+          persist: true
 
   fit:
     cmd: python -m pipeline.fit
     deps:
-      - common
-      - config
+      - common/__init__.py
+      - common/errors.py
+      - common/io.py
+      - common/outputs.py
+      - common/params.py
+      - common/paths.py
+      - common/contracts/__init__.py
+      - common/contracts/demand_model.py
+      - common/contracts/fits.py
       - pipeline/__init__.py
-      - pipeline/schema.py
-      - sim/__init__.py
-      - sim/schema.py
-      - reports/__init__.py
-      - reports/schema.py
       - pipeline/fit.py
       - pipeline/holdout.py
+      - pipeline/schema.py
       - data/clean/trips.parquet
       - results/clean/funnel.json
       - data/zones/zones.csv
@@ -139,25 +164,27 @@ stages:
   demand:
     cmd: python -m pipeline.demand
     deps:
-      - common
-      - config
+      - common/__init__.py
+      - common/errors.py
+      - common/io.py
+      - common/outputs.py
+      - common/params.py
+      - common/paths.py
+      - common/contracts/__init__.py
+      - common/contracts/demand_model.py
+      - common/contracts/fits.py
       - pipeline/__init__.py
-      - pipeline/schema.py
-      - sim/__init__.py
-      - sim/schema.py
-      - reports/__init__.py
-      - reports/schema.py
       - pipeline/demand.py
-      - pipeline/geo.py
       - pipeline/fit.py
+      - pipeline/geo.py
       - pipeline/holdout.py
+      - pipeline/schema.py
       - data/raw/manifest.json
       - data/clean/trips.parquet
       - data/zones/zones.csv
       - results/fit/selected_zones.json
     params:
       - model
-      # (the time bins come with results/fit/selected_zones.json: fit passes on those clean kept)
       # the fit / held-out split of the recorded trips (recorded_trips.parquet), as pipeline/holdout.py
       - fit.holdout_fit_days
     outs:
@@ -171,27 +198,28 @@ stages:
   report_fits:
     cmd: python -m reports.report_fits
     deps:
-      - common
-      - config
-      - pipeline/__init__.py
-      - pipeline/schema.py
-      - sim/__init__.py
-      - sim/schema.py
+      - common/__init__.py
+      - common/errors.py
+      - common/io.py
+      - common/outputs.py
+      - common/params.py
+      - common/paths.py
+      - common/contracts/__init__.py
+      - common/contracts/demand_model.py
+      - common/contracts/fits.py
       - reports/__init__.py
-      - reports/schema.py
-      - reports/report_fits.py
-      - reports/html.py
       - reports/figures.py
+      - reports/html.py
+      - reports/report_fits.py
+      - reports/schema.py
       - reports/templates/base.html.j2
       - reports/templates/fits.html.j2
-      - pipeline/fit.py
-      - pipeline/geo.py
-      - pipeline/holdout.py
       - paper
       - results/clean/funnel.json
       - results/clean/daily_counts.csv
       - results/zones/summary.json
       - results/zones/shapes.geojson
+      - results/zones/distances.csv
       - results/fit/zones.csv
       - results/fit/daily_means.csv
       - results/fit/qq.csv
@@ -202,7 +230,6 @@ stages:
       - data/model
     params:
       - report
-      - fit.min_arrivals
     outs:
       - reports/fits.html:
           cache: false
@@ -211,36 +238,44 @@ stages:
   train:
     cmd: python -m sim.train
     deps:
-      - common
-      - config
-      - pipeline/__init__.py
-      - pipeline/schema.py
+      - common/__init__.py
+      - common/errors.py
+      - common/io.py
+      - common/outputs.py
+      - common/params.py
+      - common/paths.py
+      - common/contracts/__init__.py
+      - common/contracts/demand_model.py
+      - common/contracts/sweep.py
+      - common/contracts/training.py
       - sim/__init__.py
-      - sim/schema.py
-      - reports/__init__.py
-      - reports/schema.py
-      - sim/train.py
-      - sim/agent.py
-      - sim/objective.py
-      - sim/env.py
       - sim/arrivals.py
       - sim/core.py
-      - sim/state.py
-      - sim/numba_cache.py
+      - sim/env.py
       - sim/episode.py
-      - sim/runner.py
-      - sim/scenario.py
-      - sim/fluid.py
-      - sim/fleets.py
       - sim/fanout.py
-      - sim/seeds.py
+      - sim/fleets.py
+      - sim/fluid.py
+      - sim/jit.py
+      - sim/objective.py
       - sim/policies/__init__.py
       - sim/policies/base.py
       - sim/policies/kernels.py
       - sim/policies/maxweight.py
-      - sim/policies/backpressure.py
-      - sim/policies/proportional.py
       - sim/policies/ppo.py
+      - sim/ppo/__init__.py
+      - sim/ppo/agent.py
+      - sim/ppo/algorithm.py
+      - sim/ppo/checkpoint.py
+      - sim/ppo/jobs.py
+      - sim/ppo/settings.py
+      - sim/ppo/validation.py
+      - sim/runner.py
+      - sim/scenario.py
+      - sim/schema.py
+      - sim/seeds.py
+      - sim/state.py
+      - sim/train.py
       - data/model
     params:
       - seed
@@ -254,52 +289,79 @@ stages:
       - eval.fleets
       - reward
       - ppo.profile
+      - ppo.profiles
       - ppo.iterations
       - ppo.episodes_per_iteration
       - ppo.epochs
       - ppo.minibatch
       - ppo.lr
+      - ppo.anneal_lr
+      - ppo.gamma
+      - ppo.gae_lambda
+      - ppo.clip_coef
+      - ppo.clip_value
+      - ppo.ent_coef
+      - ppo.vf_coef
+      - ppo.max_grad_norm
+      - ppo.architecture
+      - ppo.hidden
+      - ppo.layers
+      - ppo.zone_hidden
+      - ppo.zone_embed
+      - ppo.norm_obs
+      - ppo.norm_reward
       - ppo.checkpoint_every
       - ppo.validation_episodes
-      - ppo.device
+      - ppo.validation_seed
       - ppo.seeds
+      - ppo.device
       - ray
     outs:
       # persist: a killed run resumes from its checkpoint instead of starting over
       - models/ppo:
           persist: true
       - dvclive/train:
-          persist: true
           cache: false
+          persist: true
 
   evaluate:
     cmd: python -m sim.evaluate --alt-model-dir data/model_alt
     deps:
-      - common
-      - config
-      - pipeline/__init__.py
-      - pipeline/schema.py
+      - common/__init__.py
+      - common/errors.py
+      - common/io.py
+      - common/outputs.py
+      - common/params.py
+      - common/paths.py
+      - common/contracts/__init__.py
+      - common/contracts/demand_model.py
+      - common/contracts/evaluation.py
+      - common/contracts/training.py
+      - common/paper.py
       - sim/__init__.py
-      - sim/schema.py
-      - reports/__init__.py
-      - reports/schema.py
-      - sim/evaluate.py
-      - sim/agent.py
-      - sim/objective.py
-      - sim/env.py
       - sim/arrivals.py
       - sim/core.py
-      - sim/state.py
-      - sim/numba_cache.py
+      - sim/env.py
       - sim/episode.py
+      - sim/evaluate.py
+      - sim/evaluation/__init__.py
+      - sim/evaluation/metrics.py
+      - sim/evaluation/running.py
+      - sim/fanout.py
+      - sim/fleets.py
+      - sim/fluid.py
+      - sim/jit.py
+      - sim/objective.py
+      - sim/policies
+      - sim/ppo/__init__.py
+      - sim/ppo/agent.py
+      - sim/ppo/checkpoint.py
+      - sim/replay.py
       - sim/runner.py
       - sim/scenario.py
-      - sim/fluid.py
-      - sim/fleets.py
-      - sim/fanout.py
+      - sim/schema.py
       - sim/seeds.py
-      - sim/replay.py
-      - sim/policies
+      - sim/state.py
       - paper/results_fleet_1000.csv
       - paper/results_fleet_600.csv
       - data/model
@@ -307,11 +369,13 @@ stages:
       - models/ppo
     params:
       - seed
-      - ppo.seeds
-      - ray
       - alpha
       - sim
       - eval
+      - ppo.profile
+      - ppo.profiles
+      - ppo.seeds
+      - ray
     outs:
       - results/evaluate/metrics.json:
           cache: false
@@ -334,33 +398,45 @@ stages:
   sweep:
     cmd: python -m sim.sweep
     deps:
-      - common
-      - config
-      - pipeline/__init__.py
-      - pipeline/schema.py
+      - common/__init__.py
+      - common/errors.py
+      - common/io.py
+      - common/outputs.py
+      - common/params.py
+      - common/paths.py
+      - common/contracts/__init__.py
+      - common/contracts/demand_model.py
+      - common/contracts/evaluation.py
+      - common/contracts/sweep.py
+      - common/contracts/training.py
       - sim/__init__.py
-      - sim/schema.py
-      - reports/__init__.py
-      - reports/schema.py
-      - sim/sweep.py
-      - sim/train.py
-      - sim/evaluate.py
-      - sim/agent.py
-      - sim/objective.py
-      - sim/env.py
       - sim/arrivals.py
       - sim/core.py
-      - sim/state.py
-      - sim/numba_cache.py
+      - sim/env.py
       - sim/episode.py
+      - sim/evaluation/__init__.py
+      - sim/evaluation/metrics.py
+      - sim/evaluation/running.py
+      - sim/fanout.py
+      - sim/fleets.py
+      - sim/fluid.py
+      - sim/jit.py
+      - sim/objective.py
+      - sim/policies
+      - sim/ppo/__init__.py
+      - sim/ppo/agent.py
+      - sim/ppo/algorithm.py
+      - sim/ppo/checkpoint.py
+      - sim/ppo/jobs.py
+      - sim/ppo/settings.py
+      - sim/ppo/validation.py
       - sim/runner.py
       - sim/scenario.py
-      - sim/fluid.py
-      - sim/fleets.py
-      - sim/fanout.py
+      - sim/schema.py
       - sim/seeds.py
-      - sim/replay.py
-      - sim/policies
+      - sim/state.py
+      - sim/sweep.py
+      - sim/train.py
       - data/model
       - models/ppo  # the train stage's policies: the top-level alpha's row, and the fine-tunings' start
     params:
@@ -372,20 +448,13 @@ stages:
       - sim.dispatch_ratio
       - sim.obs_due_intervals
       - sim.patience_s
+      - sim.invalid_action
       - eval.episodes
       - eval.seed
       - eval.fleets  # the sweep's fleet when ppo.sweep.fleet is null
-      - ppo.profile
-      - ppo.episodes_per_iteration
-      - ppo.epochs
-      - ppo.minibatch
-      - ppo.lr
-      - ppo.checkpoint_every
-      - ppo.validation_episodes
-      - ppo.device
-      - ray
-      - ppo.sweep
       - reward
+      - ppo
+      - ray
     outs:
       - models/sweep:
           persist: true
@@ -397,56 +466,82 @@ stages:
           cache: false
           persist: true
 
+  readings:
+    cmd: python -m sim.readings
+    deps:
+      - common/__init__.py
+      - common/errors.py
+      - common/io.py
+      - common/outputs.py
+      - common/params.py
+      - common/paths.py
+      - common/contracts/__init__.py
+      - common/contracts/demand_model.py
+      - common/contracts/readings.py
+      - sim/__init__.py
+      - sim/arrivals.py
+      - sim/core.py
+      - sim/episode.py
+      - sim/fleets.py
+      - sim/fluid.py
+      - sim/jit.py
+      - sim/policies/__init__.py
+      - sim/policies/backpressure.py
+      - sim/policies/base.py
+      - sim/policies/kernels.py
+      - sim/readings.py
+      - sim/runner.py
+      - sim/scenario.py
+      - sim/schema.py
+      - sim/state.py
+      - data/model
+    params:
+      - sim.horizon_s
+      - sim.rebalance_interval
+      - sim.neighbors
+      - sim.backpressure_scale_miles
+      - sim.backpressure_pull
+      - sim.backpressure_f
+      - eval.fleets
+    outs:
+      - results/readings/backpressure.json:
+          cache: false
+          persist: true
+
   report_results:
     cmd: python -m reports.report_results
     deps:
-      - common
-      - config
-      - pipeline/__init__.py
-      - pipeline/schema.py
-      - sim/__init__.py
-      - sim/schema.py
+      - common/__init__.py
+      - common/errors.py
+      - common/io.py
+      - common/outputs.py
+      - common/params.py
+      - common/paths.py
+      - common/contracts/__init__.py
+      - common/contracts/evaluation.py
+      - common/contracts/readings.py
+      - common/contracts/sweep.py
+      - common/contracts/training.py
+      - common/paper.py
       - reports/__init__.py
-      - reports/schema.py
-      - reports/report_results.py
-      - reports/html.py
       - reports/figures.py
+      - reports/html.py
+      - reports/report_results.py
+      - reports/schema.py
       - reports/templates/base.html.j2
       - reports/templates/results.html.j2
-      - sim/fluid.py
-      - sim/sweep.py
-      - sim/train.py
-      - sim/evaluate.py
-      - sim/agent.py
-      - sim/objective.py
-      - sim/env.py
-      - sim/arrivals.py
-      - sim/core.py
-      - sim/state.py
-      - sim/numba_cache.py
-      - sim/episode.py
-      - sim/runner.py
-      - sim/scenario.py
-      - sim/fleets.py
-      - sim/fanout.py
-      - sim/seeds.py
-      - sim/replay.py
-      - sim/policies
       - paper/results_fleet_1000.csv
       - paper/results_fleet_600.csv
-      - data/model
-      - data/model_alt
       - results/evaluate/metrics.json
       - results/evaluate/episodes.csv
       - results/evaluate/sample_paths.npz
       - results/sweep/metrics.json
+      - results/readings/backpressure.json
       - models/ppo
       - models/sweep
       - dvclive/train
     params:
-      - alpha
-      - ppo.seeds
-      - ray.workers
+      - report
     outs:
       - reports/results.html:
           cache: false

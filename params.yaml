@@ -6,32 +6,32 @@ borough: Manhattan # borough whose zones form the network
 
 data:
   source: sample   # sample (offline sample city) | tlc (download) | local (files below)
-  year: 2019
-  month: 12
+  year: 2019       # the one month's year (2009 to 2100) when months is null
+  month: 12        # and its month, 1 to 12
   months: null     # several months instead of year/month: ["2019-10", "2019-11", "2019-12"] or "2019-10..2019-12"
   sample_rows: 6896317   # rows of each sample city month (the paper's December 2019 has 6,896,317)
-  urls:
+  urls:            # http(s) URLs of source tlc; trips is a template that may use {year} and {month}
     trips: "https://d37ci6vzurychx.cloudfront.net/trip-data/yellow_tripdata_{year:04d}-{month:02d}.parquet"
     zones: "https://d37ci6vzurychx.cloudfront.net/misc/taxi_zones.zip"
     lookup: "https://d37ci6vzurychx.cloudfront.net/misc/taxi_zone_lookup.csv"
   http:
-    connect_timeout_s: 10.0
-    read_timeout_s: 60.0
-    retries: 4
-    backoff_s: 2.0
+    connect_timeout_s: 10.0   # seconds to connect, > 0
+    read_timeout_s: 60.0      # seconds without a byte before an attempt fails, > 0
+    retries: 4                # further attempts after a failed one, 0 to 20 (each resumes the partial file)
+    backoff_s: 2.0            # wait before retry k: backoff_s * 2**k seconds, >= 0
   local:
     trips: null    # a TLC yellow trips parquet (with data.months: a list, one per month, in order)
     zones: null    # a taxi-zone shapefile (.shp) or its zip
     lookup: null   # the taxi-zone lookup CSV
 
 clean:
-  trip_time_s: [60, 7200]          # inclusive
-  distance_mi: [0.1, 20.0]         # inclusive
-  ratecodes: [1]
-  passengers: [1, 6]               # inclusive
-  mta_tax: [0.5]
-  improvement_surcharge: [0.3]
-  congestion_surcharge: [2.5]      # [0.0, 2.5] also admits trips without the surcharge
+  trip_time_s: [60, 7200]          # [min, max] seconds of dropoff - pickup, inclusive
+  distance_mi: [0.1, 20.0]         # [min, max] trip distance in miles, inclusive
+  ratecodes: [1]                   # RatecodeIDs kept (TLC: 1 standard, 2 JFK, 3 Newark, ...)
+  passengers: [1, 6]               # [min, max] passenger count, inclusive
+  mta_tax: [0.5]                   # the values admitted, in dollars
+  improvement_surcharge: [0.3]     # the values admitted, in dollars
+  congestion_surcharge: [2.5]      # the values admitted, in dollars; [0.0, 2.5] also admits trips without it
   holiday_cutoff: "2019-12-22"     # keep pickups strictly before this date
   weekdays: [0, 1, 2, 3, 4]        # Monday = 0
 
@@ -45,13 +45,13 @@ zones:
   metric_crs: "EPSG:2263"          # planar CRS in which centroids are computed
 
 fit:
-  top_zones: 20
+  top_zones: 20                    # the busiest zones the model keeps (2 to 263), or all: the whole connected network
   min_arrivals: 50                 # fewer interarrivals than this: flagged, not tested (held out: fewer fit-day pickups)
   jitter_ties: true                # spread same-second pickups uniformly within their second
-  holdout_fit_days: 10             # held-out validation: the first 10 weekdays (two weeks) fitted, the rest predicted
+  holdout_fit_days: 10             # held-out validation: the first this many weekdays fitted, the rest predicted
 
 model:
-  speed_mph: 10.0
+  speed_mph: 10.0                  # vehicle speed, > 0: t_ij = d_ij / speed (the paper's 10 mph)
   distance: paper                  # paper (the paper's lat/lon-swapped haversine, its Table 4) | haversine (great-circle)
   travel_time: speed               # speed (distance / speed_mph) | observed (mean trip time)
 
@@ -74,36 +74,70 @@ sim:
   patience_s: null                 # mean (s) of an exponential patience: unserved riders leave when it runs out; null: never (the paper)
 
 reward:                            # units of the PPO reward -sum p - alpha * EVMT (see sim/objective.py)
-  evmt_unit: max_row_sum           # max_row_sum (the authors' environment, 39.57 mi here) | miles (the paper's equation)
+  evmt_unit: max_row_sum           # max_row_sum (the authors': EVMT / largest row sum of d) | miles (the paper's)
   queue_weights: arrival_share     # arrival_share (the authors' environment) | none (sum_i p_i)
   abandon_weight: 0.0              # w: the reward loses w per rider who leaves unserved (with sim.patience_s)
 
 eval:
   episodes: 10                     # test episodes per policy and fleet (seeds eval.seed, episode 0..N-1)
-  seed: 0
+  seed: 0                          # seed of the test episodes
   fleets: [1000, 600]              # vehicles, or "<f>x": f times the fluid bound, rounded up (sim/fleets.py)
-  policies: [PPO, MaxWeight, BackPressure, Proportional, CostSensitive, None]
+  policies: [PPO, MaxWeight, BackPressure, Proportional, CostSensitive, None]  # names in sim/policies' registry
   arrivals: poisson                # poisson (drawn from the model) | replay (the held-out weekdays' recorded trips, sim/replay.py)
   replay_trip_time: model          # with replay: model (passengers ride t_ij = d_ij / speed) | recorded (their recorded trip times)
 
-ppo:
-  profile: default                 # default (800 iterations, fleets 1000 / 600: 700 / 300; the sweep 400, "1.25x" 150) | paper (the paper's Table 3) | smoke (tests)
-  iterations: null                 # null keeps the profile's; one number (e.g. -S ppo.iterations=800), or one per fleet as eval.fleets writes it ({"600": 400}, keys quoted; unlisted: the profile's)
-  episodes_per_iteration: null     # each iteration runs this many whole 10-hour episodes (360 decisions each)
-  epochs: null
-  minibatch: null
-  lr: null
-  checkpoint_every: null           # iterations between checkpoints (and validation against MaxWeight)
-  validation_episodes: null
-  seeds: 2                         # training seeds per fleet (seed, seed + 1, ...); results are given per seed and across them (3: an estimated 6 min more)
-  device: auto                     # gradient steps on cuda when PyTorch sees a GPU, else cpu (the CPU build here: cpu)
+ppo:                               # PPO (sim/ppo); `python -m config --resolved` prints every training job's settings
+  profile: null                    # null: the values below | paper | smoke: the set of ppo.profiles that replaces the keys it lists
+  iterations: {"1000": 700, "600": 300, default: 800}  # per train-stage policy: one number, or one per number of vehicles (keys quoted)
+  episodes_per_iteration: 8        # whole episodes of sim.horizon_s per iteration
+  epochs: 2                        # passes over each iteration's transitions
+  minibatch: 256                   # transitions per gradient step
+  lr: 0.001                        # Adam's learning rate, > 0
+  anneal_lr: false                 # linear learning-rate decay to 0
+  gamma: 0.99                      # the paper's discount (Section 5.3)
+  gae_lambda: 0.95                 # lambda of generalised advantage estimation, 0 to 1
+  clip_coef: 0.2                   # PPO's clip of the probability ratio, 1 +- clip_coef
+  clip_value: true                 # clip the value loss the same way
+  ent_coef: 0.0                    # the paper names no entropy bonus
+  vf_coef: 0.5                     # weight of the value loss, >= 0
+  max_grad_norm: 0.5               # global gradient-norm clip, > 0
+  architecture: mlp                # mlp (the paper's perceptrons of the whole observation) | shared (one network for every zone)
+  hidden: 256                      # units per hidden layer: the paper's 2 x 256 tanh
+  layers: 2                        # hidden layers of each network, 1 to 8
+  zone_hidden: 32                  # shared: units of each zone's encoder
+  zone_embed: 16                   # shared: size of a zone's query and key
+  norm_obs: true                   # observations by their running mean and variance
+  norm_reward: true                # rewards by the running deviation of the discounted return
+  checkpoint_every: 10             # iterations between checkpoints and validations against MaxWeight
+  validation_episodes: 4           # episodes per validation, 1 to 1000
+  validation_seed: 10000           # validation passengers: seeds far from the test episodes' 0..N-1
+  seeds: 2                         # training seeds per fleet (seed, seed + 1, ...)
+  device: auto                     # gradient steps on cuda when PyTorch sees a GPU, else cpu
   sweep:                           # the paper's trade-off: one PPO policy per alpha at one fleet size
-    alphas: [0.01, 0.1, 1, 10, 100, 1000]
+    alphas: [0.01, 0.1, 1, 10, 100, 1000]  # distinct, >= 0 (the paper's Table 1's)
     fleet: null                    # null: the first of eval.fleets (vehicles, or e.g. "1.25x")
-    iterations: null               # from scratch (one number, or per fleet as ppo.iterations); null: the profile's sweep budget (default: 400, "1.25x" 150; paper and smoke: their own)
-    warm_start: below              # below (alphas under the top-level alpha fine-tune the train stage's policy; that alpha is it) | all | none (all from scratch, the paper's way)
-    warm_iterations: null          # per fine-tuning, as iterations; null: the profile's (default: 100, "1.25x" 50; others a quarter of their iterations)
-    seeds: 1                       # training seeds per alpha (one: each more seed adds the sweep's minutes again, beyond the 30-minute budget)
+    warm_start: below              # below (alphas under alpha fine-tune the train stage's policy; alpha is it) | all | none (all from scratch, the paper's way)
+    iterations: 400                # of a policy from scratch
+    warm_iterations: 100           # of a fine-tuning
+    seeds: 1                       # training seeds per alpha
+  profiles:
+    paper:                         # the paper's Table 3: 2,000 iterations of about 4,000 decisions (11 episodes), 30 epochs
+      iterations: 2000
+      episodes_per_iteration: 11
+      epochs: 30
+      minibatch: 128
+      lr: 0.0003
+      checkpoint_every: 20
+      sweep: {iterations: 2000, warm_iterations: 500}
+    smoke:                         # a tiny run: checks that everything runs, learns nothing
+      iterations: 2
+      episodes_per_iteration: 2
+      epochs: 1
+      minibatch: 128
+      hidden: 32
+      checkpoint_every: 1
+      validation_episodes: 1
+      sweep: {iterations: 2, warm_iterations: 1}
 
 ray:                               # fan-out of training runs and evaluations as Ray tasks (sim/fanout.py)
   workers: 2                       # tasks at a time on the local Ray, one core each (1: no Ray, everything in the stage's process)

@@ -15,8 +15,8 @@ each month's ``in_month`` rule its own, as ``clean`` does). Prints a table;
 
 The sample months are generated once into ``--work`` (default: a temp dir;
 ``one/`` and ``months/`` under it) by the ``download`` stage's sample source,
-unless they are already there (about 1.3 GB and 2 to 3 minutes for twelve
-full-size months on two cores).
+unless they are already there (twelve full-size months take minutes and over a gigabyte of
+disk; docs/performance.md).
 """
 
 from __future__ import annotations
@@ -49,14 +49,15 @@ print("BENCH " + json.dumps({"wall_s": time.perf_counter() - t,
 PANDAS_REFERENCE = """
 import datetime as dt, json, sys
 import pandas as pd
-import config as P
-p = P.load().clean
+from common.params import load
+from pipeline.schema import CleanView
+p = load(CleanView).clean
 lookup = pd.read_csv("data/raw/taxi_zone_lookup.csv")
 zones = set(lookup.loc[lookup["Borough"] == "Manhattan", "LocationID"])
 df = pd.read_parquet("data/raw/trips.parquet")
 pu = df["tpep_pickup_datetime"]
 tod = pu.dt.hour * 3600 + pu.dt.minute * 60 + pu.dt.second
-bins = P.load().demand.bin_seconds
+bins = load(CleanView).demand.bin_seconds
 a, b = bins[0][0], bins[-1][1]  # the span of demand.bins, the pickups clean keeps
 counts = {"raw": len(df)}
 m = (tod >= a) & (tod < b); counts["window"] = int(m.sum())
@@ -76,14 +77,15 @@ df[m].to_parquet("pandas_clean.parquet")
 print("COUNTS " + json.dumps(counts))
 """
 
-# The DuckDB reference (issue 10: the tool users would otherwise pick): the same rules in one SQL
+# The DuckDB reference (the tool users would otherwise pick): the same rules in one SQL
 # query over the same parquet files (one per month, each with its own month for the in_month rule),
 # the same funnel counts, the same columns written sorted the same way.
 DUCKDB_REFERENCE = """
 import csv, json
 import duckdb
-import config as P
-p = P.load().clean
+from common.params import load
+from pipeline.schema import CleanView
+p = load(CleanView).clean
 # The months and their files as pipeline.tlc.trips_names lays them out (not imported: polars and
 # pyarrow would count in DuckDB's memory).
 manifest = json.load(open("data/raw/manifest.json"))
@@ -93,7 +95,7 @@ files = ["data/raw/trips.parquet"] if len(names) == 1 else [f"data/raw/trips.par
 bounds = [(f"{y:04d}-{m:02d}-01", f"{y + m // 12:04d}-{m % 12 + 1:02d}-01") for y, m in months]
 with open("data/raw/taxi_zone_lookup.csv", newline="") as f:
     zones = sorted(int(r["LocationID"]) for r in csv.DictReader(f) if r["Borough"] == "Manhattan")
-bins = P.load().demand.bin_seconds
+bins = load(CleanView).demand.bin_seconds
 (a, b) = bins[0][0], bins[-1][1]  # the span of demand.bins, the pickups clean keeps
 ints = lambda xs: ", ".join(str(int(x)) for x in xs)
 cents = lambda c, xs: f"round({c} * 100)::BIGINT IN ({ints(round(x * 100) for x in xs)})"
@@ -216,7 +218,7 @@ def main() -> None:
         stats, out = run_measured(timed(DUCKDB_REFERENCE), None, one)
         results["duckdb_reference_clean"] = stats
         results["duckdb_counts_agree"] = ours == ref_counts(out)
-        # The issue's names for the figures.
+        # The figures' names in the results.
         results["clean_1_month_s"], results["clean_1_month_peak_mib"] = (
             results["clean"]["wall_s"], results["clean"]["peak_rss_mib"])
         results["duckdb_1_month_s"], results["duckdb_1_month_peak_mib"] = stats["wall_s"], stats["peak_rss_mib"]

@@ -92,11 +92,12 @@ def main(argv: list[str] | None = None) -> dict:
     cpu = _pin_one_core()
 
     t0 = time.perf_counter()
-    import sim  # noqa: F401
     from sim.arrivals import episode_seed_sequence, sample_episode
     from sim.core import BatchSim
     from sim.env import RebalanceVectorEnv
+    from common.params import load
     from sim.policies import PolicyConfig
+    from sim.schema import ReadingsView
     from sim.policies.registry import BENCHMARKS, make_policy
     from sim.reference import maxweight_reference, run_reference
     from sim.runner import decision_batch, run_compiled, run_episodes
@@ -116,7 +117,8 @@ def main(argv: list[str] | None = None) -> dict:
     fleet = resolve([args.fleet if args.fleet.endswith("x") else int(args.fleet)], base)
     fleet = next(iter(fleet.values()))
     sc = base.with_fleet(fleet)
-    cfg = PolicyConfig(neighbors=min(K, sc.n - 1))
+    sim_params = load(ReadingsView).sim  # the params file's benchmark settings, k capped at this network
+    cfg = PolicyConfig(sim=sim_params.model_copy(update={"neighbors": min(K, sc.n - 1)}))
     mw = make_policy("MaxWeight", sc, cfg)
     seed = lambda e: episode_seed_sequence(0, e)
 
@@ -235,12 +237,12 @@ def main(argv: list[str] | None = None) -> dict:
     none_s = best_of(lambda: dynamics_only(make_policy("None", sc, cfg)), args.repeats)
     decisions = HORIZON // INTERVAL
     per_decision = {}
-    sparse = dataclasses.replace(cfg, costsensitive_pairs="surplus_to_short")
+    sparse = dataclasses.replace(cfg, sim=cfg.sim.model_copy(update={"costsensitive_pairs": "surplus_to_short"}))
     variants = [(name, make_policy(name, sc, cfg)) for name in BENCHMARKS]
     variants.append(("CostSensitive (surplus_to_short)", make_policy("CostSensitive", sc, sparse)))
     for name, pol in variants:
         entry = {}
-        if pol.kernel_code is not None:
+        if pol.kernel is not None:
             t = best_of(lambda pol=pol: dynamics_only(pol), args.repeats)
             entry["in_kernel_us"] = max(t - none_s, 0.0) / decisions * 1e6
         s = BatchSim(sc, 1, HORIZON, INTERVAL, capacity=arr0.count)
@@ -262,12 +264,12 @@ def main(argv: list[str] | None = None) -> dict:
     # against MaxWeight through the same path; per episode-decision, simulation included.
     import torch
 
-    from sim.agent import Agent
+    from sim.ppo.agent import Agent
     from sim.env import Encoding
     from sim.policies.ppo import PPO
 
     torch.manual_seed(0)
-    enc = Encoding(sc, 10.0, K, 0.5, 3, INTERVAL)
+    enc = Encoding(sc, 10.0, K, 0.5, 3, INTERVAL, "max_row_sum", "arrival_share", horizon_s=HORIZON)
     ppo = PPO.from_agent(Agent(enc.obs_dim, enc.n, int(enc.single_action_space.nvec[0])), None, enc)
     arr11 = [sample_episode(sc.lam, HORIZON, seed(e)) for e in range(11)]
     ppo_eval = {}

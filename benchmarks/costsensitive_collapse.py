@@ -28,7 +28,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from sim import fleets as fleets_mod  # noqa: E402
 from sim.arrivals import sample_episode  # noqa: E402
 from sim.core import BatchSim  # noqa: E402
+from common.params import load  # noqa: E402
 from sim.policies import PolicyConfig  # noqa: E402
+from sim.schema import ReadingsView  # noqa: E402
 from sim.policies.costsensitive import CostSensitive, desired_vehicles  # noqa: E402
 from sim.runner import decision_batch  # noqa: E402
 from sim.scenario import load_model_dir  # noqa: E402
@@ -38,7 +40,7 @@ HORIZON_S, INTERVAL_S = 36_000, 100  # the paper's 10-hour episode, decisions ev
 
 def trace(scenario, seed: int) -> dict:
     """One episode of CostSensitive with its v^d, unmet, M and low-demand share per decision."""
-    policy = CostSensitive(scenario, PolicyConfig())
+    policy = CostSensitive(scenario, PolicyConfig(sim=load(ReadingsView).sim))
     arrivals = sample_episode(scenario.lam, HORIZON_S, np.random.SeedSequence(seed, spawn_key=(0,)))
     sim = BatchSim(scenario, 1, HORIZON_S, INTERVAL_S, capacity=arrivals.count)
     sim.reset([arrivals])

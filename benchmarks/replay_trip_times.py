@@ -19,9 +19,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import config as params_mod  # noqa: E402
+from common.params import load  # noqa: E402
 from common.paths import MODEL_DIR  # noqa: E402
 from sim.policies import PolicyConfig  # noqa: E402
+from sim.schema import ReadingsView  # noqa: E402
 from sim.policies.registry import BENCHMARKS, make_policy  # noqa: E402
 from sim.replay import evaluation_episodes  # noqa: E402
 from sim.runner import run_episodes  # noqa: E402
@@ -34,9 +35,8 @@ def main() -> None:
     ap.add_argument("--params", type=Path, default=Path("params.yaml"))
     ap.add_argument("--fleets", type=int, nargs="+", default=[1000, 600])
     args = ap.parse_args()
-    params = params_mod.load(args.params)
-    sp = params.sim
-    config = PolicyConfig.from_params(sp)
+    sp = load(ReadingsView, args.params).sim
+    config = PolicyConfig(sim=sp)
     for fleet in args.fleets:
         scenario = load_model_dir(args.model_dir, fleet=fleet)
         for reading in ("model", "recorded"):

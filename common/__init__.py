@@ -2,5 +2,5 @@
 
 It imports nothing first-party outside itself. ``pipeline`` (TLC trips to a demand
 model) and ``sim`` (demand model to policies to metrics) meet only at
-:mod:`common.demand_model`.
+:mod:`common.contracts.demand_model`.
 """

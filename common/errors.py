@@ -58,10 +58,11 @@ def _stage_name() -> str:
     return spec.name if spec is not None else Path(sys.argv[0]).stem
 
 
-def run_main(main: Callable[[], object]) -> None:
-    """Run a stage's ``main`` under the stage lock; map :class:`UserError` to exit status 2."""
+def run_main(main: Callable[[], object], lock: bool = True) -> None:
+    """Run a stage's ``main`` under the stage lock (a command that writes nothing: ``lock=False``);
+    map :class:`UserError` to exit status 2."""
     try:
-        with stage_lock(_stage_name()):
+        with stage_lock(_stage_name()) if lock else contextlib.nullcontext():
             main()
     except UserError as exc:
         print(f"error: {exc}", file=sys.stderr)

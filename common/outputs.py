@@ -59,8 +59,8 @@ def _missing_ok(func, name, exc_info) -> None:
 
 def _remove(path: Path) -> None:
     """Delete a file or a folder tree. What another process deletes at the same time is not an error:
-    two Ray tasks retried after their workers were killed clear the same dead writer's temporary
-    folder at once, and the slower one found ``plots`` (a dvclive folder) gone and failed the stage."""
+    two Ray tasks retried after their workers were killed may clear the same dead writer's temporary
+    folder at once, and the slower one would find ``plots`` (a dvclive folder) gone and fail the stage."""
     try:
         if path.is_dir() and not path.is_symlink():
             shutil.rmtree(path, onerror=_missing_ok)

@@ -1,10 +1,14 @@
 """The mechanics every params section shares: strict sections, strict YAML, one-line errors.
 
 Each package owns the schemas of its own sections (``pipeline/schema.py``,
-``sim/schema.py``, ``reports/schema.py``); :mod:`config` composes them into the
-schema of the whole ``params.yaml`` and is the one loader every stage calls.
-This module holds only what they all need and imports nothing first-party but
-:mod:`common.errors`.
+``sim/schema.py``, ``reports/schema.py``) and, for each of its stages, a *view*
+(:class:`StageParams`): the sections that stage reads, validated strictly, with
+the checks across them it needs. A stage loads its view with :func:`load` and
+nothing else, so it depends on its own package's schema and this module only.
+``python -m config`` composes every section into the schema of the whole file.
+
+The schemas hold no default values: every value a run uses is written once, in
+``params.yaml``. This module imports nothing first-party but :mod:`common.errors`.
 """
 
 from __future__ import annotations
@@ -19,9 +23,12 @@ from common.errors import UserError
 
 PARAMS_FILE = Path("params.yaml")
 
-PosFloat = Annotated[float, Field(gt=0)]
-NonNegFloat = Annotated[float, Field(ge=0)]
+# Every float of a params file is finite: an infinity or NaN would pass a bound and fail late.
+PosFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 PosInt = Annotated[int, Field(gt=0)]
+#: A seed: numpy's SeedSequence takes any integer, torch's manual_seed one below 2**64.
+Seed = Annotated[int, Field(ge=0, lt=2**63)]
 
 M = TypeVar("M", bound=BaseModel)
 
@@ -30,6 +37,14 @@ class Section(BaseModel):
     """A params section: unknown keys and silent type coercion are errors."""
 
     model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+
+
+class StageParams(BaseModel):
+    """One stage's view of ``params.yaml``: the top-level keys and sections it reads, each validated
+    as strictly as a :class:`Section`. The file's other sections are not this stage's to check
+    (``python -m config`` checks the whole file)."""
+
+    model_config = ConfigDict(extra="ignore", strict=True, frozen=True)
 
 
 def ordered_pair(v: list) -> list:
@@ -105,6 +120,36 @@ StrictLoader.yaml_implicit_resolvers = {
     first: [(tag, regexp) for tag, regexp in resolvers if tag != "tag:yaml.org,2002:timestamp"]
     for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()
 }
+
+
+def mixed_keys(raw: object, key: str = "") -> str | None:
+    """The first mapping of ``raw`` (by its dotted key) whose keys mix numbers and text, else None.
+
+    DVC sorts a mapping's keys when it writes dvc.lock, and numbers beside text make it fail
+    after the stage has run; a params file must write such keys all quoted.
+    """
+    if not isinstance(raw, dict):
+        return None
+    if len({isinstance(k, str) for k in raw}) > 1:
+        return key
+    return next((found for k, v in raw.items() if (found := mixed_keys(v, f"{key}.{k}" if key else str(k)))), None)
+
+
+def read_params(path: str | Path = PARAMS_FILE) -> dict:
+    """The parsed params file, checked for what YAML alone accepts and DVC or the schemas cannot use."""
+    path = Path(path)
+    raw = read_yaml(path)
+    if not isinstance(raw, dict):
+        raise UserError(f"{path}: expected a mapping of sections at the top level")
+    if key := mixed_keys(raw):
+        raise UserError(f"{path}: invalid parameters: '{key}': mixes number and text keys, which DVC cannot "
+                        'sort when it writes dvc.lock; quote every key ("1000", "1.25x", "default")')
+    return raw
+
+
+def load(view: type[M], path: str | Path = PARAMS_FILE) -> M:
+    """Read the params file and validate ``view`` (a stage's :class:`StageParams`, or the whole file's)."""
+    return validate(view, read_params(path), Path(path))
 
 
 def read_yaml(path: str | Path) -> object:

@@ -31,7 +31,7 @@ FIT_SELECTED = FIT_DIR / "selected_zones.json"  # the top zones by demand, in de
 FIT_HOLDOUT = FIT_DIR / "holdout.json"  # the model's prediction of held-out days (pipeline/holdout.py)
 FIT_BINS = FIT_DIR / "bins.csv"                 # per zone and time bin: the fits and the constant-rate tests
 
-MODEL_DIR = Path("data/model")                  # the calibrated demand model (format: common.demand_model)
+MODEL_DIR = Path("data/model")                  # the calibrated demand model (format: common.contracts.demand_model)
 MODEL_ALT_DIR = Path("data/model_alt")          # the same demand on the other model.distance reading
 MODELS_DIR = Path("models")                     # learned policies (PPO: models/ppo/fleet_<m>/)
 

@@ -31,7 +31,7 @@ the months one after the other are the sorted set). Memory is so bounded by one 
 rows, not by the whole input or the whole modelling set. Each month's ``in_month`` rule is its
 own month. The funnel's ``steps`` and ``rules`` are then the totals,
 ``months`` lists the months and ``by_month`` holds each month's ``steps`` and ``rules``; with
-one month the funnel is as it always was (``month`` instead of those three).
+one month the funnel has ``month`` instead of those three.
 
 A step that leaves no rows (January 2019, before the congestion surcharge, loses
 every row to ``clean.congestion_surcharge``) is a :class:`~common.errors.UserError`
@@ -50,12 +50,13 @@ from typing import Self
 
 import polars as pl
 
-import config as params_mod
 from common import paths
 from common.errors import UserError, run_main
 from common.io import atomic_outputs, prepare_outputs, read_json, write_json
-from common.demand_model import DAY_S
-from pipeline.schema import CleanParams, DemandParams, clock_seconds, month_label
+from common.contracts.demand_model import DAY_S
+from common.params import load
+from pipeline import schema
+from pipeline.schema import CleanParams, CleanView, DemandParams, clock_seconds, month_label
 from pipeline.tlc import borough_ids, manifest_months, origin_label, read_lookup, scan_trips, trips_names
 
 STEPS = ("raw", "window", "manhattan", "clean", "before_holiday", "weekdays")
@@ -127,7 +128,7 @@ def rules(p: CleanParams, year: int, month: int) -> dict[str, pl.Expr]:
 
 
 #: The bins whose span clean keeps when no other is given: the paper's one 8-9 AM bin (the default).
-PAPER_BINS = DemandParams()
+PAPER_BINS = DemandParams(bins=schema.PAPER_BINS)
 PAPER_SPAN = tuple(PAPER_BINS.span)
 
 
@@ -168,10 +169,10 @@ SORT_KEYS = ["pickup", "PULocationID", "DOLocationID", "dropoff", "trip_distance
 class KeptSink:
     """Writes the modelling set to ``path`` month by month, as :func:`run_months` makes it.
 
-    One month is written as the stage always wrote it (``DataFrame.write_parquet``, zstd, with
-    statistics; so the one-month file is byte for byte what it was); several are appended to one
-    parquet file (pyarrow's writer, zstd, with statistics), each month's rows as they come, so
-    only one month's rows are in memory. Nothing is written if the block fails.
+    One month is written in one call (``DataFrame.write_parquet``, zstd, with statistics);
+    several are appended to one parquet file (pyarrow's writer, zstd, with statistics), each
+    month's rows as they come, so only one month's rows are in memory. Nothing is written if the
+    block fails.
     """
 
     def __init__(self, path: Path):
@@ -236,7 +237,7 @@ def window_rows(lf: pl.LazyFrame, window: pl.Expr, label: str) -> tuple[int, pl.
     """
     try:
         # Without common-subplan elimination: it would cache the shared scan-and-rename whole, every
-        # row of the month in memory (770 MiB peak on the sample month instead of 160; benchmarks/).
+        # row of the month in memory (docs/performance.md, benchmarks/bench_pipeline.py).
         raw, rows = pl.collect_all([lf.select(pl.len()), lf.filter(window)], engine="streaming",
                                    optimizations=pl.QueryOptFlags(comm_subplan_elim=False))
     except pl.exceptions.PolarsError as exc:
@@ -309,7 +310,7 @@ def run_months(p: CleanParams, borough: str, files: list[MonthFile], lookup_path
     one-month funnel of the module docstring; of several, its ``steps`` and ``rules`` are the
     totals and ``by_month`` has each month's. The funnel's ``window`` is the span of
     ``demand.bins``; with several bins it lists them too (``bins``), for the stages after clean
-    (one bin is the window itself, so the funnel stays as it was). A step that leaves no rows in
+    (one bin is the window itself, so a one-bin funnel lists none). A step that leaves no rows in
     any month raises :class:`EmptyStep` naming that month's file (the first such), after every
     month is counted, so the funnel is complete.
     """
@@ -441,7 +442,7 @@ def month_files(manifest: dict) -> list[MonthFile]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    params = params_mod.load()
+    params = load(CleanView)
     manifest = read_json(paths.RAW_MANIFEST)
     outputs = (paths.CLEAN_TRIPS, paths.FUNNEL, paths.DAILY_COUNTS)
     prepare_outputs(*outputs)  # completes a killed run's replacement first: the funnel-only write must not mix

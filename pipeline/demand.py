@@ -1,7 +1,7 @@
 """Stage ``demand``: the calibrated demand model of the selected zones.
 
 Writes ``data/model/`` for the simulator through the contract in
-:mod:`common.demand_model` (its one writer), matrices in the selected zones'
+:mod:`common.contracts.demand_model` (its one writer), matrices in the selected zones'
 order of ascending LocationID (the order of the paper's distance table):
 
 ``arrival_rate_per_s.csv``   lambda_ij, passengers per second from i to j:
@@ -60,15 +60,16 @@ import sys
 import numpy as np
 import polars as pl
 
-import config as params_mod
-from common import demand_model, paths
-from common.demand_model import DemandModel, RecordedTrips
+from common import paths
+from common.contracts import demand_model
+from common.contracts.demand_model import DemandModel, RecordedTrips
 from common.errors import UserError, run_main
 from common.io import read_json, sha256_file
 from pipeline.fit import window_times
 from pipeline.geo import distance_matrix_miles, paper_distance_miles
 from pipeline.holdout import split_days
-from pipeline.schema import ModelParams, clock_seconds
+from common.params import load
+from pipeline.schema import DemandView, ModelParams, clock_seconds
 
 EPISODE_S = 36_000  # the paper's 10-hour test episode (Section 5.2), for the expected-arrivals figure
 
@@ -188,7 +189,7 @@ def build(trips: pl.DataFrame, zones: pl.DataFrame, selection: dict, p: ModelPar
     counts, mean_trip = od_matrices(trips, ids)
     intrazonal = int(np.trace(counts))
     np.fill_diagonal(counts, 0)
-    if len(bins) == 1:  # N_ij / (D W), as the paper (and, to the byte, as before there were bins)
+    if len(bins) == 1:  # N_ij / (D W), as the paper: one division, not a mean over one bin
         bin_of(trips, bins)  # every trip in the window
         by_bin, per_bin, rate = None, None, counts / exposure_s
     else:  # N_ij(b) / (D W_b); the one matrix is the contract's length-weighted mean of the bins'
@@ -251,7 +252,7 @@ def recorded_trips(trips: pl.DataFrame, selection: dict, fit_days: int) -> Recor
 
 
 def main() -> None:
-    params = params_mod.load()
+    params = load(DemandView)
     manifest = read_json(paths.RAW_MANIFEST)
     selection = read_json(paths.FIT_SELECTED)
     trips = pl.read_parquet(paths.CLEAN_TRIPS)
@@ -260,7 +261,7 @@ def main() -> None:
     provenance = {
         "source": manifest.get("source"),
         "month": f"{manifest['year']}-{manifest['month']:02d}",
-        # several months (data.months): all of them; absent for one month, which keeps its bytes
+        # several months (data.months): all of them; absent for one month, which "month" names
         **({"months": list(manifest["months"])} if manifest.get("months") else {}),
         "inputs": {
             str(paths.CLEAN_TRIPS): sha256_file(paths.CLEAN_TRIPS),

@@ -42,10 +42,10 @@ from pathlib import Path
 from pipeline import http
 from common.errors import UserError, run_main
 from common.io import atomic_outputs, sha256_file, write_json
-from config import PARAMS_FILE, Params, load
+from common.params import PARAMS_FILE, load
 from common.paths import CACHE_DIR, RAW_DIR, RAW_LOOKUP, RAW_MANIFEST, RAW_TRIPS, RAW_ZONES
 from pipeline.samplecity import generate, generate_months
-from pipeline.schema import month_label
+from pipeline.schema import DownloadView, month_label
 from pipeline.tlc import SOURCE_KEYS, check_parquet, read_lookup, trips_names
 
 
@@ -119,7 +119,7 @@ def _file_entry(file: Path, name: str | None = None, **origin: object) -> dict:
     return {"name": name or file.name, "bytes": file.stat().st_size, "sha256": sha256_file(file), **origin}
 
 
-def _months(params: Params) -> list[tuple[int, int]]:
+def _months(params: DownloadView) -> list[tuple[int, int]]:
     return params.data.month_list
 
 
@@ -143,7 +143,7 @@ def _relative(obj: object, tmp: Path, raw_dir: Path) -> object:
     return obj
 
 
-def from_sample(params: Params, out: Path, raw_dir: Path) -> dict:
+def from_sample(params: DownloadView, out: Path, raw_dir: Path) -> dict:
     """Generate the sample city into ``out`` (each month of ``data.months``); return the manifest entries."""
     d = params.data
     months = _months(params)
@@ -165,7 +165,7 @@ def from_sample(params: Params, out: Path, raw_dir: Path) -> dict:
 
 
 # -------------------------------------------------------------------------- tlc
-def tlc_urls(params: Params) -> dict[str, str]:
+def tlc_urls(params: DownloadView) -> dict[str, str]:
     """File name in data/raw -> URL: the trips of each month (``data.months``, or ``data.year``/``data.month``)
     from the ``data.urls.trips`` template, then the zones and the lookup."""
     u = params.data.urls
@@ -177,7 +177,7 @@ def tlc_urls(params: Params) -> dict[str, str]:
 URL_PARAM = {name: f"data.urls.{key}" for name, key in SOURCE_KEYS.items()}  # as later stages' messages say
 
 
-def from_tlc(params: Params, out: Path, cache_dir: Path, **http_kw) -> dict:
+def from_tlc(params: DownloadView, out: Path, cache_dir: Path, **http_kw) -> dict:
     """Download the files (the trips of each month, the zones, the lookup) into ``out``; return the
     manifest entries."""
     settings = http.Settings.of(params.data.http)
@@ -251,7 +251,7 @@ def zip_shapefile(shp: Path, dest: Path, param: str = "shapefile") -> list[str]:
     return [name for name, _ in members]
 
 
-def from_local(params: Params, out: Path) -> dict:
+def from_local(params: DownloadView, out: Path) -> dict:
     """Validate and copy the files named in ``data.local``; return the manifest entries.
 
     ``data.local.trips`` is one file per month, in the order of ``data.months`` (the schema checks
@@ -290,7 +290,7 @@ def from_local(params: Params, out: Path) -> dict:
 
 
 # ------------------------------------------------------------------------ stage
-def run(params: Params, *, raw_dir: Path = RAW_DIR, cache_dir: Path = CACHE_DIR, **http_kw) -> dict:
+def run(params: DownloadView, *, raw_dir: Path = RAW_DIR, cache_dir: Path = CACHE_DIR, **http_kw) -> dict:
     """Write ``raw_dir`` from ``data.source``; return the manifest.
 
     ``http_kw`` goes to :func:`pipeline.http.download` (tests pass ``sleep``).
@@ -325,7 +325,7 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(prog="python -m pipeline.download", description=__doc__.split("\n\n")[0])
     ap.add_argument("--params", type=Path, default=PARAMS_FILE, help="parameters file (default: params.yaml)")
     args = ap.parse_args(sys.argv[1:] if argv is None else argv)
-    manifest = run(load(args.params))
+    manifest = run(load(DownloadView, args.params))
     print(_summary(manifest, RAW_DIR), file=sys.stderr)
 
 

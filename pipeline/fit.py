@@ -66,12 +66,13 @@ from scipy import stats
 from statsmodels.stats.diagnostic import lilliefors
 from statsmodels.stats.multitest import multipletests
 
-import config as params_mod
 from common import paths
 from common.errors import UserError, run_main
 from common.io import atomic_outputs, read_json, write_json
 from pipeline.holdout import HOLDOUT, holdout
-from pipeline.schema import FitParams, clock_seconds
+from common.contracts.fits import BIN_COLUMNS, CONSTANCY_FWER
+from common.params import load
+from pipeline.schema import FitParams, FitView, clock_seconds
 
 QQ_POOLED_POINTS = 400
 QQ_DAILY_POINTS = 60
@@ -85,14 +86,6 @@ ZONE_COLUMNS = (
 )
 
 
-BIN_COLUMNS = (
-    "LocationID", "zone", "rank", "selected", "bin", "start", "end", "pickups", "days_observed", "n_gaps",
-    "rate_per_hour", "mean_interarrival_s", "ks_stat", "ks_pvalue", "ad_stat", "ad_crit_5pct", "ad_pvalue",
-    "qq_r",
-    "minute_count_mean", "dispersion_index", "dispersion_pvalue", "within_day_dispersion", "within_day_pvalue",
-    "within_day_p_holm", "trend_ratio", "trend_z", "trend_pvalue", "trend_p_holm", "flag",
-)
-CONSTANCY_FWER = 0.01  # family-wise level of the constant-rate tests over the whole run (Holm)
 
 
 def _seconds(t: str) -> int:
@@ -399,14 +392,15 @@ def bins_summary(table: pl.DataFrame) -> str:
 
 
 def main() -> None:
-    params = params_mod.load()
+    params = load(FitView)
     funnel = read_json(paths.FUNNEL)
     trips = pl.read_parquet(paths.CLEAN_TRIPS)
     zones = pl.read_csv(paths.ZONES_TABLE)
     bins = funnel_bins(funnel)
     zone_table, daily, qq, selection = fit_zones(trips, zones, params.fit, params.seed, funnel["window"])
     days = [dt.date.fromisoformat(d) for d in selection["days"]]
-    if len(bins) > 1:  # for demand; one bin is the window itself, and the file stays as it was
+    selection["min_arrivals"] = params.fit.min_arrivals  # below it a zone is flagged, not tested (the report says)
+    if len(bins) > 1:  # for demand; one bin is the window itself
         selection["bins"] = bins
     bin_table = fit_bins(trips, zone_table, days, params.fit, params.seed, bins)
     held = holdout(trips, zone_table["LocationID"].to_list(), days, funnel["window"], params.fit.holdout_fit_days,

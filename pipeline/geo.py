@@ -5,8 +5,8 @@ Distances
 :func:`haversine_miles` is the correct great-circle distance on a sphere of radius
 ``R = 3958.8`` mi. The paper's 20-zone distance table (``distance_miles_20_zones.csv``) was
 computed by the authors with latitude and longitude swapped in the haversine:
-:func:`paper_distance_miles` reproduces that error (it matches every entry of the table to
-0.005 mi, the table's rounding, from the official zone centroids). It is offered only to compare
+:func:`paper_distance_miles` reproduces that error (from the official zone centroids it matches
+every entry of the table within the table's rounding; docs/paper.md). It is offered only to compare
 with the paper; the pipeline's default is the correct distance.
 
 Positions from the table
@@ -30,9 +30,10 @@ with documented geography of Manhattan:
 * the translation puts the zones on a few well-known landmarks (:data:`LANDMARKS`).
 
 :func:`recover_paper_positions` chains these. Against the official zone centroids (not used
-here; see ``tests/test_geo.py``) the recovered positions are off by about 0.2 mi on average and
-0.45 mi at worst. Almost all of that is orientation: the 20 zones' own principal axis is not
-exactly the street grid's, and a small rotation error moves the far ends of the cluster most.
+here; see ``tests/test_geo.py``, and docs/data.md for how far off they are) the recovered
+positions are a fraction of a mile off. Almost all of that is orientation: the 20 zones' own
+principal axis is not exactly the street grid's, and a small rotation error moves the far ends
+of the cluster most.
 """
 
 from __future__ import annotations
@@ -57,8 +58,7 @@ SOUTH_END = (234, 68)
 #: Public landmark coordinates (degrees N, degrees E) of places inside zones of the paper's table,
 #: used only to place the recovered shape on the map (a translation): Penn Station (zone 186),
 #: Rockefeller Center (161), Gramercy Park (107), Union Square park (234) and Grand Central
-#: Terminal (162). A landmark is not its zone's centroid (up to about 0.35 mi away), but the
-#: errors average out over the five.
+#: Terminal (162). A landmark is not its zone's centroid, but the errors average out over the five.
 LANDMARKS = {
     186: (40.7506, -73.9935),
     161: (40.7587, -73.9787),

@@ -47,6 +47,9 @@ from scipy import stats
 from statsmodels.discrete.discrete_model import NegativeBinomial
 
 from common import paths
+from common.contracts.fits import (  # noqa: F401  (the verdicts, as the report reads them)
+    NB_BETTER, NB_NO_BETTER, POISSON_HOLDS, POISSON_MISSES, TOO_FEW, TOO_FEW_DAYS, VERDICTS,
+)
 
 HOLDOUT = paths.FIT_HOLDOUT
 LEVEL = 0.90              # the prediction intervals
@@ -55,13 +58,6 @@ TEST_LEVEL = 0.05         # the overdispersion and the misses tests
 BOOTSTRAP_RESAMPLES = 9999
 DIGITS = 6
 
-TOO_FEW_DAYS = "too few days"
-TOO_FEW = "too few trips"
-NB_BETTER = "overdispersed: negative binomial fits better"
-NB_NO_BETTER = "overdispersed: negative binomial no better"
-POISSON_MISSES = "Poisson misses held-out days"
-POISSON_HOLDS = "Poisson holds"
-VERDICTS = (POISSON_HOLDS, POISSON_MISSES, NB_BETTER, NB_NO_BETTER, TOO_FEW, TOO_FEW_DAYS)
 ASSESSED = (POISSON_HOLDS, POISSON_MISSES, NB_BETTER, NB_NO_BETTER)
 RULES = {
     TOO_FEW_DAYS: "no held-out day: the month has at most fit.holdout_fit_days weekdays",

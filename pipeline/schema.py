@@ -1,7 +1,8 @@
-"""Schemas of the params sections the data stages own: data, clean, demand, zones, fit, model.
+"""Schemas of the params sections the data stages own (data, clean, demand, zones, fit, model), and
+each data stage's view of the file (:class:`common.params.StageParams`: the sections it reads).
 
-:mod:`config` composes them with the other packages' sections into the schema of
-the whole ``params.yaml``.
+The values are in ``params.yaml`` only: no field here has a default. :mod:`config` composes these
+sections with the other packages' into the schema of the whole file.
 """
 
 from __future__ import annotations
@@ -12,17 +13,17 @@ from typing import Annotated, Literal
 
 from pydantic import Field, field_validator, model_validator
 
-from common.demand_model import clock, parse_clock
+from common.contracts.demand_model import clock, parse_clock
 from common.errors import UserError
-from common.params import NonNegFloat, PosFloat, Section, ordered_pair
+from common.params import NonNegFloat, PosFloat, Section, Seed, StageParams, ordered_pair
 
 
 # --------------------------------------------------------------------------- data
 class HttpParams(Section):
-    connect_timeout_s: PosFloat = 10.0
-    read_timeout_s: PosFloat = 60.0
-    retries: Annotated[int, Field(ge=0, le=20)] = 4
-    backoff_s: NonNegFloat = 2.0
+    connect_timeout_s: PosFloat
+    read_timeout_s: PosFloat
+    retries: Annotated[int, Field(ge=0, le=20)]
+    backoff_s: NonNegFloat
 
 
 class UrlParams(Section):
@@ -48,9 +49,9 @@ class UrlParams(Section):
 
 
 class LocalParams(Section):
-    trips: str | list[str] | None = None  # one parquet, or one per month of data.months (in its order)
-    zones: str | None = None
-    lookup: str | None = None
+    trips: str | list[str] | None  # one parquet, or one per month of data.months (in its order)
+    zones: str | None
+    lookup: str | None
 
     @field_validator("trips")
     @classmethod
@@ -94,16 +95,16 @@ def _month_range(text: str) -> list[str]:
 
 
 class DataParams(Section):
-    source: Literal["sample", "tlc", "local"] = "sample"
-    year: Annotated[int, Field(ge=2009, le=2100)] = 2019
-    month: Annotated[int, Field(ge=1, le=12)] = 12
+    source: Literal["sample", "tlc", "local"]
+    year: Annotated[int, Field(ge=2009, le=2100)]
+    month: Annotated[int, Field(ge=1, le=12)]
     # null: the one month data.year/data.month. Else a list of "YYYY-MM" (sorted here), or the range
     # "YYYY-MM..YYYY-MM"; data.year/data.month are then not used.
-    months: list[str] | None = None
-    sample_rows: Annotated[int, Field(ge=10_000, le=50_000_000)] = 6_896_317  # per month
+    months: list[str] | None
+    sample_rows: Annotated[int, Field(ge=10_000, le=50_000_000)]  # per month
     urls: UrlParams
-    http: HttpParams = HttpParams()
-    local: LocalParams = LocalParams()
+    http: HttpParams
+    local: LocalParams
 
     @field_validator("months", mode="before")
     @classmethod
@@ -150,15 +151,15 @@ class DataParams(Section):
 
 # -------------------------------------------------------------------------- clean
 class CleanParams(Section):
-    trip_time_s: list[Annotated[int, Field(ge=0)]] = [60, 7200]
-    distance_mi: list[NonNegFloat] = [0.1, 20.0]
-    ratecodes: list[Annotated[int, Field(ge=1, le=99)]] = [1]
-    passengers: list[Annotated[int, Field(ge=0, le=9)]] = [1, 6]
-    mta_tax: list[NonNegFloat] = [0.5]
-    improvement_surcharge: list[NonNegFloat] = [0.3]
-    congestion_surcharge: list[NonNegFloat] = [2.5]
-    holiday_cutoff: str = "2019-12-22"
-    weekdays: list[Annotated[int, Field(ge=0, le=6)]] = [0, 1, 2, 3, 4]
+    trip_time_s: list[Annotated[int, Field(ge=0)]]
+    distance_mi: list[NonNegFloat]
+    ratecodes: list[Annotated[int, Field(ge=1, le=99)]]
+    passengers: list[Annotated[int, Field(ge=0, le=9)]]
+    mta_tax: list[NonNegFloat]
+    improvement_surcharge: list[NonNegFloat]
+    congestion_surcharge: list[NonNegFloat]
+    holiday_cutoff: str
+    weekdays: list[Annotated[int, Field(ge=0, le=6)]]
 
     @field_validator("trip_time_s", "distance_mi", "passengers")
     @classmethod
@@ -249,7 +250,7 @@ def parse_bins(value: object) -> list[list[str]]:
 class DemandParams(Section):
     # Contiguous [start, end) time-of-day bins; the rate of each OD pair is constant within a bin.
     # clean keeps the pickups of their span, fit tests each bin, demand writes a rate matrix per bin.
-    bins: list[list[str]] = PAPER_BINS
+    bins: list[list[str]]
 
     @field_validator("bins", mode="before")
     @classmethod
@@ -269,24 +270,51 @@ class DemandParams(Section):
 
 # -------------------------------------------------------------------------- zones
 class ZonesParams(Section):
-    metric_crs: str = "EPSG:2263"
+    metric_crs: str
 
 
 # ---------------------------------------------------------------------------- fit
 class FitParams(Section):
     # The busiest zones the model keeps; "all": every zone of the connected network (64 in Manhattan:
     # the paper's 63 zones and Randalls Island, 194, which the authors' published matrix leaves out).
-    top_zones: Annotated[int, Field(ge=2, le=263)] | Literal["all"] = 20
-    min_arrivals: Annotated[int, Field(ge=5)] = 50
-    jitter_ties: bool = True
+    top_zones: Annotated[int, Field(ge=2, le=263)] | Literal["all"]
+    min_arrivals: Annotated[int, Field(ge=5)]
+    jitter_ties: bool
     # pipeline/holdout.py: the first this many selected weekdays are fitted, the rest held out
-    holdout_fit_days: Annotated[int, Field(ge=2, le=366)] = 10
+    holdout_fit_days: Annotated[int, Field(ge=2, le=366)]
 
 
 # -------------------------------------------------------------------------- model
 class ModelParams(Section):
-    speed_mph: Annotated[float, Field(gt=0, le=100)] = 10.0
-    distance: Literal["paper", "haversine"] = "paper"
-    travel_time: Literal["speed", "observed"] = "speed"
+    speed_mph: Annotated[float, Field(gt=0, le=100)]
+    distance: Literal["paper", "haversine"]
+    travel_time: Literal["speed", "observed"]
 
 
+
+
+# --------------------------------------------------------------- the stages' views
+class DownloadView(StageParams):
+    seed: Seed  # the sample city's generator
+    data: DataParams
+
+
+class CleanView(StageParams):
+    borough: str
+    clean: CleanParams
+    demand: DemandParams  # the span of the bins is the window clean keeps
+
+
+class ZonesView(StageParams):
+    borough: str
+    zones: ZonesParams
+
+
+class FitView(StageParams):
+    seed: Seed  # the jitter of same-second pickups
+    fit: FitParams
+
+
+class DemandView(StageParams):
+    fit: FitParams  # holdout_fit_days: the fit / held-out split of the recorded trips
+    model: ModelParams

@@ -208,7 +208,7 @@ SOURCE_KEYS = {paths.RAW_TRIPS.name: "trips", paths.RAW_ZONES.name: "zones", pat
 def trips_names(months: list[tuple[int, int]]) -> list[str]:
     """The trips files of ``months`` in data/raw, relative to it, in the order of ``months``.
 
-    One month is ``trips.parquet``, as it always was. Several are one file per month in the
+    One month is the file ``trips.parquet``. Several are one file per month in the
     directory ``trips.parquet/`` (``trips.parquet/2019-10.parquet``, ...), so that the ``clean``
     stage's DVC dependency ``data/raw/trips.parquet`` is exactly the trips whatever the months.
     """

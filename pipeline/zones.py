@@ -14,10 +14,12 @@ isolated ones (103 the Liberty/Ellis/Governor's islands, 153 Marble Hill,
 names them: the 64 minus zone 194 (Randalls Island).
 
 Outputs: ``data/zones/zones.csv`` (LocationID, zone, borough, lat, lon, x, y,
-component, in_network), ``results/zones/summary.json`` and
+component, in_network), ``results/zones/summary.json``,
 ``results/zones/shapes.geojson``, the zones' outlines simplified to
 ``SIMPLIFY_FT`` in the metric CRS with their network flag, which the fits
-report draws as a map.
+report draws as a map, and ``results/zones/distances.csv``, both distance readings
+(:mod:`pipeline.geo`) between every two zones of the network, which the fits report
+compares with the paper's table (:mod:`common.contracts.fits`).
 """
 
 from __future__ import annotations
@@ -36,10 +38,13 @@ from pyproj.exceptions import CRSError
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-import config as params_mod
 from common import paths
 from common.errors import UserError, run_main
 from common.io import atomic_outputs, write_json
+from common.params import load
+from common.contracts.fits import DISTANCES
+from pipeline.geo import distance_matrix_miles, paper_distance_miles
+from pipeline.schema import ZonesView
 from pipeline.tlc import RawLabel, borough_ids, read_lookup
 
 PAPER_NETWORK_ZONES = 63
@@ -176,15 +181,27 @@ def write_shapes(zones: gpd.GeoDataFrame, path: Path) -> None:
     shapes.to_file(path, driver="GeoJSON", engine="pyogrio", layer="zones")  # a fixed name, not the temp file's
 
 
+def distance_table(table: pl.DataFrame) -> pl.DataFrame:
+    """Both distance readings (miles) between every two zones of the network, origin != destination."""
+    net = table.filter(pl.col("in_network")).sort("LocationID")
+    ids = net["LocationID"].to_numpy()
+    lat, lon = net["lat"].to_numpy(), net["lon"].to_numpy()
+    hav, pap = distance_matrix_miles(lat, lon), paper_distance_miles(lat, lon)
+    i, j = np.nonzero(~np.eye(len(ids), dtype=bool))
+    return pl.DataFrame({"origin": ids[i], "destination": ids[j], "haversine_mi": hav[i, j], "paper_mi": pap[i, j]})
+
+
 def main() -> None:
-    params = params_mod.load()
+    params = load(ZonesView)
     # Errors name the user's files (data.local.* or data.urls.*) beside the copies in data/raw.
     table, summary, zones = build(paths.RAW_ZONES, paths.RAW_LOOKUP, params.borough, params.zones.metric_crs,
                                   RawLabel(paths.RAW_ZONES), RawLabel(paths.RAW_LOOKUP))
-    with atomic_outputs(paths.ZONES_TABLE, paths.ZONES_SUMMARY, paths.ZONES_SHAPES) as (t_table, t_sum, t_shapes):
+    outputs = (paths.ZONES_TABLE, paths.ZONES_SUMMARY, paths.ZONES_SHAPES, DISTANCES)
+    with atomic_outputs(*outputs) as (t_table, t_sum, t_shapes, t_dist):
         table.write_csv(t_table)
         write_json(t_sum, summary)
         write_shapes(zones, t_shapes)
+        distance_table(table).write_csv(t_dist, float_precision=6)
     print(
         f"{summary['network_zones']} connected {params.borough} zones; outside the network: "
         f"{summary['outside_network']}",

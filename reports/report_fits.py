@@ -19,26 +19,20 @@ import polars as pl
 from matplotlib.patches import Patch
 from scipy import stats
 
-import config as params_mod
-from common import demand_model, paths
-from common.errors import run_main
-from common.io import atomic_outputs, read_json
-from pipeline.fit import BIN_COLUMNS, CONSTANCY_FWER
-from pipeline.geo import distance_matrix_miles, paper_distance_miles
-from pipeline.holdout import (
-    HOLDOUT, NB_BETTER, NB_NO_BETTER, POISSON_HOLDS, POISSON_MISSES, TOO_FEW, TOO_FEW_DAYS, VERDICTS,
+from common import paths
+from common.contracts import demand_model
+from common.contracts import fits as contract
+from common.contracts.fits import (
+    CONSTANCY_FWER, NB_BETTER, NB_NO_BETTER, POISSON_HOLDS, POISSON_MISSES, TOO_FEW, TOO_FEW_DAYS, VERDICTS,
 )
+from common.errors import run_main
+from common.io import atomic_outputs
+from common.params import load
 from reports.figures import OURS_COLOR, PAPER_COLOR, new_figure, png_data_uri, svg_text
 from reports.html import inline_svg, render
+from reports.schema import ReportView
 
 PAPER = paths.PAPER_DIR
-# fit's test columns are empty in a month where no zone has enough arrivals: read them as numbers all the same.
-TEST_DTYPES = dict.fromkeys(("ks_stat", "ks_pvalue", "ad_stat", "ad_crit_5pct", "ad_pvalue"), pl.Float64)
-# fit's QQ table; explicit, so that a header-only table (a month too small for QQ plots) reads the same.
-QQ_DTYPES = {"LocationID": pl.Int64, "date": pl.String, "p": pl.Float64, "exponential_s": pl.Float64,
-             "empirical_s": pl.Float64}
-# bins.csv's numbers, read as numbers also where a small month leaves a column empty
-BIN_DTYPES = {c: pl.Float64 for c in BIN_COLUMNS[BIN_COLUMNS.index("rate_per_hour"):-1]}
 FLAG_COLORS = {"ok": "#3a9a5b", "overdispersed": "#e0a030", "trend": "#c8453a", "overdispersed+trend": "#8e5ea2",
                "too_few_arrivals": "#d9d9d9"}
 PROFILE_ZONES = 5  # the busiest selected zones the day's profile draws one by one
@@ -379,29 +373,32 @@ def demand_rows(fit_zones: pl.DataFrame) -> pl.DataFrame:
     )
 
 
-def distance_comparison(zones: pl.DataFrame, used: str) -> dict | None:
-    """Distances between the paper's 20 zones from our centroids, against the paper's table."""
+def distance_comparison(distances: pl.DataFrame, used: str) -> dict | None:
+    """Distances between the paper's 20 zones from our centroids (the zones stage's two readings),
+    against the paper's table."""
     p_ids, p_dist = paper_distances()
-    z = zones.filter(pl.col("LocationID").is_in(p_ids))
-    if z.height != len(p_ids):
+    d = distances.filter(pl.col("origin").is_in(p_ids) & pl.col("destination").is_in(p_ids))
+    if d.height != len(p_ids) * (len(p_ids) - 1):
         return None
-    z = z.sort(pl.col("LocationID").replace_strict({i: k for k, i in enumerate(p_ids)}))
-    lat, lon = z["lat"].to_numpy(), z["lon"].to_numpy()
+    pos = {z: k for k, z in enumerate(p_ids)}
+    i = np.array([pos[z] for z in d["origin"].to_list()])
+    j = np.array([pos[z] for z in d["destination"].to_list()])
     iu = np.triu_indices(len(p_ids), 1)
     out = {"used": used, "paper_heatmap": heatmap(p_dist, p_ids, "paper's distance table", "miles", "magma")}
-    for kind, d in (("haversine", distance_matrix_miles(lat, lon)), ("paper", paper_distance_miles(lat, lon))):
-        diff = d[iu] - p_dist[iu]
+    for kind in ("haversine", "paper"):
+        m = np.zeros((len(p_ids), len(p_ids)))
+        m[i, j] = d[f"{kind}_mi"].to_numpy()
+        diff = m[iu] - p_dist[iu]
         out[kind] = {
-            "figure": inline_svg(distance_scatter(d, p_dist)),
+            "figure": inline_svg(distance_scatter(m, p_dist)),
             "max_abs": float(np.abs(diff).max()), "mean_abs": float(np.abs(diff).mean()),
-            "corr": float(np.corrcoef(d[iu], p_dist[iu])[0, 1]),
+            "corr": float(np.corrcoef(m[iu], p_dist[iu])[0, 1]),
         }
     return out
 
 
-def holdout_context(fit_zones: pl.DataFrame) -> dict:
+def holdout_context(doc: dict, fit_zones: pl.DataFrame) -> dict:
     """The held-out validation (results/fit/holdout.json): figure, table rows, and the numbers the text quotes."""
-    doc = read_json(HOLDOUT)
     o = doc["overall"]
     ranked = fit_zones.sort("rank")
     names = dict(zip(ranked["LocationID"].to_list(), ranked["zone"].to_list()))
@@ -452,9 +449,8 @@ def bin_rows(bins: pl.DataFrame, model: dict, n_days: int) -> list[dict]:
     return rows
 
 
-def bins_context(model: dict, selected: list[int]) -> dict:
+def bins_context(bins: pl.DataFrame, model: dict, selected: list[int]) -> dict:
     """The time bins (results/fit/bins.csv): the day's profile and the heat map with several, the tests' table."""
-    bins = pl.read_csv(paths.FIT_BINS, schema_overrides=BIN_DTYPES)
     n_bins = bins["bin"].n_unique()
     tested = bins.filter(pl.col("flag") != "too_few_arrivals")
     ctx = {
@@ -471,13 +467,9 @@ def bins_context(model: dict, selected: list[int]) -> dict:
 
 
 def build_context(p) -> dict:
-    funnel = read_json(paths.FUNNEL)
-    daily = pl.read_csv(paths.DAILY_COUNTS, try_parse_dates=True)
-    zsum = read_json(paths.ZONES_SUMMARY)
-    fit_zones = pl.read_csv(paths.FIT_ZONES, schema_overrides=TEST_DTYPES)
-    fit_daily = pl.read_csv(paths.FIT_DAILY, try_parse_dates=True)
-    qq = pl.read_csv(paths.FIT_QQ, schema_overrides=QQ_DTYPES).with_columns(pl.col("date").fill_null(""))
-    selection = read_json(paths.FIT_SELECTED)
+    f = contract.read()
+    funnel, daily, zsum, fit_zones, fit_daily, qq, selection = (
+        f.funnel, f.daily_counts, f.zones_summary, f.fit_zones, f.fit_daily, f.qq, f.selection)
     dm = demand_model.read(paths.MODEL_DIR)
     model = dm.info
     ids = list(dm.zone_ids)
@@ -488,7 +480,7 @@ def build_context(p) -> dict:
     paper_steps = paper_funnel()
     table = demand_rows(fit_zones)
     paper_top = paper_demand().head(len(selection["zones"]))["LocationID"].to_list()
-    dist_cmp = distance_comparison(pl.read_csv(paths.ZONES_TABLE), model["distance"])
+    dist_cmp = distance_comparison(f.distances, model["distance"])
     rate_h = dm.rate * 3600
     tested = fit_zones.filter(pl.col("flag") == "ok")
     sel = fit_zones.filter(pl.col("selected")).sort("rank")
@@ -526,16 +518,16 @@ def build_context(p) -> dict:
             heatmap(dm.travel_time / 60, ids, f"travel time t_ij ({model['travel_time']})", "minutes", "cividis"),
         ],
         "dist_cmp": dist_cmp,
-        "holdout": holdout_context(fit_zones),  # a new figure, after every figure made before it
-        "bins": bins_context(model, sel["LocationID"].to_list()),  # and these after it
+        "holdout": holdout_context(f.holdout, fit_zones),  # a new figure, after every figure made before it
+        "bins": bins_context(f.bins, model, sel["LocationID"].to_list()),  # and these after it
+        "min_arrivals": selection.get("min_arrivals"),
         "footer": f"Generated by reports.report_fits from {model.get('source')} data, {months_text(funnel, model)}.",
     }
 
 
 def main() -> None:
-    params = params_mod.load()
+    params = load(ReportView)
     ctx = build_context(params.report)
-    ctx["min_arrivals"] = params.fit.min_arrivals
     html = render("fits.html.j2", **ctx)
     with atomic_outputs(paths.FITS_REPORT) as (tmp,):
         tmp.write_text(html)

@@ -12,68 +12,46 @@ also says the episode's horizon and the bins, and gives each bin's fluid bound
 
 from __future__ import annotations
 
-import csv
 import sys
 from pathlib import Path
 
 import numpy as np
 
-import config as params_mod
+from common import paper
+from common.contracts import evaluation, readings, sweep as sweep_contract, training
+from common.contracts.evaluation import TABLE
 from common.errors import UserError, run_main
-from common.io import atomic_outputs, read_json
-from common.paths import MODEL_ALT_DIR, MODEL_DIR, PAPER_DIR
+from common.io import atomic_outputs
+from common.params import load
 from reports.figures import OURS_COLOR, PAPER_COLOR, new_figure, png_data_uri, svg_text
 from reports.html import inline_svg, render
-from sim.policies.ppo import run_dir
-from sim.policies.registry import POLICIES
+from reports.schema import ReportView
 
-PAPERDATA = PAPER_DIR
-EVAL_DIR = Path("results/evaluate")
-SWEEP = Path("results/sweep/metrics.json")
-LIVE_DIR = Path("dvclive/train")
 REPORT = Path("reports/results.html")
-# Colours for policies that name none, in registry order (matplotlib's tab10, without the ones taken).
+# Colours for policies that name none, in the evaluation's order (matplotlib's tab10, without the ones taken).
 SPARE_COLORS = ("#ff7f0e", "#17becf", "#e377c2", "#8c564b", "#bcbd22", "#9467bd", "#d62728", "#2ca02c")
+# The policies of the paper, in its tables' order (PPO first, None last), and the colours they are drawn in.
+COLORS: dict[str, str] = {}
+ORDER: list[str] = []
 
 
-def policy_colors() -> dict[str, str]:
-    """A colour per registered policy: its own ``color``, else the next spare one."""
-    spare = iter(SPARE_COLORS * (1 + len(POLICIES) // len(SPARE_COLORS)))
-    return {name: cls.color or next(spare) for name, cls in POLICIES.items()}
-
-
-COLORS = policy_colors()
-ORDER = list(POLICIES)  # the registry's order: the paper's policies first, in its tables' order
-PAPER_MW = {1000: {"total_wait_min": 25971, "evmt_miles": 15272}, 600: {"total_wait_min": 198957, "evmt_miles": 15716}}
+def set_policies(policies: dict[str, dict]) -> None:
+    """The evaluation's policies (``metrics.json``'s ``policies``: name -> color, learned), in its order:
+    their colours (a policy without one gets the next spare one) and their order in the tables."""
+    spare = iter(SPARE_COLORS * (1 + len(policies) // len(SPARE_COLORS)))
+    COLORS.clear()
+    COLORS.update({name: p.get("color") or next(spare) for name, p in policies.items()})
+    ORDER[:] = list(policies)
 
 
 # ------------------------------------------------------------------------ inputs
 def paper_rows(fleet: int) -> list[dict]:
-    path = PAPERDATA / f"results_fleet_{fleet}.csv"
-    if not path.exists():
-        return []
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    for r in rows:
-        for k, v in r.items():
-            if k != "algorithm":
-                r[k] = float(v) if v not in ("", None) else None
-    return rows
+    return paper.rows(fleet)
 
 
-def read_live(fleet_dir: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """DVCLive's per-metric TSVs (step, value) of one training run."""
-    curves = {}
-    plots = fleet_dir / "plots" / "metrics"
-    for tsv in sorted(plots.glob("*.tsv")) if plots.is_dir() else []:
-        steps, values = [], []
-        with open(tsv) as f:
-            reader = csv.DictReader(f, delimiter="\t")
-            for row in reader:
-                steps.append(int(row["step"]))
-                values.append(float(row[tsv.stem]))
-        curves[tsv.stem] = (np.array(steps), np.array(values))
-    return curves
+def read_live(run_dir: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """DVCLive's curves (step, value) of one training run."""
+    return {k: (np.array(s), np.array(v)) for k, (s, v) in training.read_curves(run_dir).items()}
 
 
 # ----------------------------------------------------------------------- figures
@@ -201,34 +179,30 @@ def ci_half(m: dict, key: str) -> float | None:
     return None if not ci else (ci[1] - ci[0]) / 2
 
 
-def table(fleet_metrics: dict, paper: list[dict], alpha: float, sweep: dict | None) -> list[dict]:
-    rows = []
-    pap = {r["algorithm"] if r["algorithm"] != "PPO" else f"PPO({r['alpha']:g})": r for r in paper}
-    ours = {}
-    for name, m in fleet_metrics.items():
-        ours[f"PPO({alpha:g})" if name == "PPO" else name] = m
+def table(fleet_metrics: dict, paper_rows_: list[dict], alpha: float, sweep: dict | None) -> list[dict]:
+    """The rows of the table beside the paper's Table 1/2: every PPO alpha, then the benchmarks in the
+    evaluation's order, then what only the paper has. Cells: ``ours``, ``pe`` (the paper's episode),
+    ``paper``, ``ci`` (half-widths), for every metric of :data:`common.contracts.evaluation.TABLE`."""
+    pap = {r["algorithm"] if r["algorithm"] != "PPO" else f"PPO({r['alpha']:g})": r for r in paper_rows_}
+    ours = {f"PPO({alpha:g})" if name == "PPO" else name: m for name, m in fleet_metrics.items()}
     if sweep:
         for a, m in sweep["alphas"].items():
             ours.setdefault(f"PPO({float(a):g})", m)
-    unknown = [n for n in fleet_metrics if n not in POLICIES]
+    unknown = [n for n in fleet_metrics if n not in ORDER]
     if unknown:
-        raise UserError(f"{EVAL_DIR / 'metrics.json'}: unknown policy {unknown[0]!r}; expected one of "
-                        f"{', '.join(POLICIES)}")
+        raise UserError(f"{evaluation.OUT_DIR / 'metrics.json'}: policy {unknown[0]!r} is not among its "
+                        f"'policies' ({', '.join(ORDER)})")
     names = sorted((n for n in ours if n.startswith("PPO(")), key=lambda n: float(n[4:-1]))
     names += [n for n in ORDER if n != "PPO" and (n in ours or n in pap)]
     names += [n for n in pap if n not in names]
-    blank_ours = dict.fromkeys(("avg_wait_min", "rebalance_trips", "avg_evmt_per_trip", "rel_cost_wait", "rel_evmt",
-                                "total_wait_min", "evmt_miles", "served", "waiting_at_end"))
-    blank_paper = dict.fromkeys(("avg_wait_min", "rebalance_trips", "avg_evmt", "rel_cost_wait", "rel_evmt"))
-    blank_pe = dict.fromkeys(("avg_wait_min", "rebalance_trips", "avg_evmt_per_trip", "rel_cost_wait", "rel_evmt"))
+    extra = ("total_wait_min", "evmt_miles", "served", "waiting_at_end")
+    rows = []
     for name in names:
-        m, p = {**blank_ours, **ours.get(name, {})}, {**blank_paper, **pap.get(name, {})}
-        rows.append({
-            "name": name, "main": name == f"PPO({alpha:g})" and "PPO" in fleet_metrics,
-            "ours": m, "paper": p, "pe": {**blank_pe, **(m.get("paper_episode") or {})},
-            "wait_ci": ci_half(m, "avg_wait_min"), "relw_ci": ci_half(m, "rel_cost_wait"),
-            "rele_ci": ci_half(m, "rel_evmt"),
-        })
+        m = {**dict.fromkeys([c.name for c in TABLE] + list(extra)), **ours.get(name, {})}
+        p = {**dict.fromkeys(c.paper for c in TABLE), **pap.get(name, {})}
+        pe = {**dict.fromkeys(c.name for c in TABLE), **(m.get("paper_episode") or {})}
+        rows.append({"name": name, "main": name == f"PPO({alpha:g})" and "PPO" in fleet_metrics, "ours": m,
+                     "paper": p, "pe": pe, "ci": {c.name: ci_half(m, c.name) for c in TABLE}})
     return rows
 
 
@@ -292,59 +266,57 @@ BP_KEYS = (("avg_wait_min", "avg_wait_min"), ("rebalance_trips", "rebalance_trip
 BP_SHOWN = 12  # readings listed, closest first
 
 
-def backpressure_table(met: dict, sim) -> dict | None:
+def backpressure_table(study: dict | None) -> dict | None:
     """Each BackPressure reading on the paper's episode beside the paper's BackPressure, closest first.
 
     Closeness: the mean absolute log-ratio of wait, trips and EVMT per trip at every fleet the
     paper reports (values below 0.001 count as 0.001).
     """
-    readings = met.get("backpressure_readings")
-    if not readings:
+    if not study or not study["readings"]:
         return None
-    paper = {}
-    for fleet in readings[0]["fleets"]:
+    rows_in = study["readings"]
+    paper_bp = {}
+    for fleet in rows_in[0]["fleets"]:
         row = next((r for r in paper_rows(int(fleet)) if r["algorithm"] == "BackPressure"), None)
         if row:
-            paper[fleet] = row
-    chosen = (sim.backpressure_pull, sim.backpressure_f, float(sim.backpressure_scale_miles))
+            paper_bp[fleet] = row
+    chosen = tuple(study["chosen"][k] for k in readings.KEYS)
     rows = []
-    for r in readings:
+    for r in rows_in:
         logs = [abs(np.log(max(r["fleets"][f][ours], 1e-3) / max(p[theirs], 1e-3)))
-                for f, p in paper.items() for ours, theirs in BP_KEYS]
-        key = (r["backpressure_pull"], r["backpressure_f"], float(r["backpressure_scale_miles"]))
+                for f, p in paper_bp.items() for ours, theirs in BP_KEYS]
+        key = tuple(r[k] for k in readings.KEYS)
         rows.append({**r, "score": float(np.mean(logs)) if logs else None, "default": key == chosen})
     rows.sort(key=lambda r: (r["score"] is None, r["score"] or 0.0))
     shown = rows[:BP_SHOWN] + [r for r in rows[BP_SHOWN:] if r["default"]]
-    return {"rows": shown, "paper": paper, "fleets": list(readings[0]["fleets"]), "total": len(rows)}
+    return {"rows": shown, "paper": paper_bp, "fleets": list(rows_in[0]["fleets"]), "total": len(rows)}
 
 
-def other_network(met: dict, fluid_bounds) -> dict | None:
+def other_network(met: dict) -> dict | None:
     """The benchmarks and the fluid bound on the same demand with the other distance reading."""
     other = met.get("other_network")
     if not other:
         return None
-    from sim.scenario import load_model_dir
-
-    sc = load_model_dir(MODEL_ALT_DIR)
     rows = []
     for fleet, fm in other["fleets"].items():
         ours = met["fleets"].get(fleet, {})
         for name, m in fm.items():
             rows.append({"fleet": int(fleet), "name": name, "alt": m, "alt_pe": m.get("paper_episode") or {},
                          "main": ours.get(name, {}), "main_pe": (ours.get(name) or {}).get("paper_episode") or {}})
-    return {"distance": other["distance"], "bounds": fluid_bounds(sc.lam, sc.tt, sc.dist).as_dict(), "rows": rows}
+    return {"distance": other["distance"], "bounds": other["fluid_bound"], "rows": rows}
 
 
 # ------------------------------------------------------------------- time bins
 def bins_section(settings: dict) -> dict | None:
     """The bins, the horizon and the fluid bound of each bin, from ``metrics.json``'s settings (None with one bin).
 
-    The bound a fleet must cover is the peak bin's (:mod:`sim.fluid`); the mean rate's is shown beside it.
+    The bound a fleet must cover is the peak bin's; the mean rate's is shown beside it.
     """
-    bound = settings.get("fluid_bound")
-    if not settings.get("bins") or not bound:
+    model = settings["model"]
+    bound = model.get("bins_fluid_bound")
+    if not model.get("bins") or not bound:
         return None
-    bins = settings["bins"]
+    bins = model["bins"]
     horizon = settings["horizon_s"]
     return {"bins": bins, "first": bins[0]["start"], "last": bins[-1]["end"], "horizon_s": horizon,
             "horizon_h": horizon / 3600, "decisions": horizon // settings["rebalance_interval"],
@@ -446,52 +418,45 @@ def abandonment_section(met: dict) -> dict | None:
             "figure": inline_svg(abandonment_figure(rows, patience)) if finite else None}
 
 
-def build_context(params) -> dict:
-    met = read_json(EVAL_DIR / "metrics.json")
-    with open(EVAL_DIR / "episodes.csv", newline="") as f:
-        episodes = list(csv.DictReader(f))
-    with np.load(EVAL_DIR / "sample_paths.npz", allow_pickle=False) as npz:
-        paths = dict(npz)
-    sweep = read_json(SWEEP) if SWEEP.exists() else None
-    model = read_json(MODEL_DIR / "model.json")
-    from sim.fluid import fluid_bounds
-    from sim.scenario import load_model_dir
-
-    sc = load_model_dir(MODEL_DIR)
-    bounds = fluid_bounds(sc.lam, sc.tt, sc.dist).as_dict()
-    other = other_network(met, fluid_bounds)
-    binned = bins_section(met.get("settings", {}))
-    # The fleet a demand needs: the one bound, or with time bins the peak bin's (sim/fluid.py).
+def build_context() -> dict:
+    ev = evaluation.read()
+    met, episodes, paths = ev.metrics, ev.episodes, ev.paths
+    set_policies(met.get("policies") or {})
+    settings = met["settings"]
+    alpha = settings["alpha"]
+    sweep = sweep_contract.read()
+    model = {**settings["model"], "zones": settings["zones"]}
+    bounds = model["fluid_bound"]
+    other = other_network(met)
+    binned = bins_section(settings)
+    # The fleet a demand needs: the one bound, or with time bins the peak bin's.
     fleet_bound = binned["min_fleet"] if binned else bounds["min_fleet"]
     day_start = _seconds(binned["first"]) if binned else None
-    episode_h = met.get("settings", {}).get("horizon_s", 36_000) / 3600
-    sweep_fleet = None
-    sweep_for_fleet: dict = {}
-    if sweep:
-        sweep_fleet = int(sweep["fleet"])
-        sweep_for_fleet = {f"PPO({float(a):g})": m for a, m in sweep["alphas"].items()}
-    size_of = {m: spec for spec, m in met.get("settings", {}).get("fleet_sizes", {}).items()}
+    episode_h = settings["horizon_s"] / 3600
+    sweep_fleet = int(sweep["fleet"]) if sweep else None
+    sweep_for_fleet = {f"PPO({float(a):g})": m for a, m in sweep["alphas"].items()} if sweep else {}
+    size_of = {m: spec for spec, m in settings.get("fleet_sizes", {}).items() if spec != str(m)}
+    seeds = settings.get("training_seeds") or []
     fleets = []
-    seeds = met.get("settings", {}).get("training_seeds") or [params.seed]
     for key, fm in met["fleets"].items():
         fleet = int(key)
-        runs = {s: c for s in seeds if (c := read_live(run_dir(LIVE_DIR, fleet, s)))}
-        trainings = {s: read_json(p) for s in seeds
-                     if (p := run_dir(Path("models/ppo"), fleet, s) / "summary.json").exists()}
-        training = trainings.get(seeds[0])
+        runs = {s: c for s in seeds if (c := read_live(training.run_dir(training.LIVE, fleet, s)))}
+        trainings = {s: t for s in seeds if (t := training.read_summary(training.run_files(training.MODELS, fleet,
+                                                                                           s).summary))}
+        summary = trainings.get(seeds[0]) if seeds else None
         fleets.append({
             "fleet": fleet,
             "size": size_of.get(fleet),  # "1.25x" when eval.fleets gave it relative to the fluid bound
-            "rows": table(fm, paper_rows(fleet), params.alpha, sweep if sweep_fleet == fleet else None),
+            "rows": table(fm, paper_rows(fleet), alpha, sweep if sweep_fleet == fleet else None),
             "verdict": verdict(fm, episodes, fleet),
             "ppo": fm.get("PPO"), "mw": fm.get("MaxWeight"),
-            "paper_mw": PAPER_MW.get(fleet),
+            "paper_mw": paper.MAXWEIGHT_TOTALS.get(fleet),
             "scatter": inline_svg(scatter_figure(fm, fleet, sweep_for_fleet if sweep_fleet == fleet else None,
                                                  episode_h)),
             "training": inline_svg(training_figure(runs, fleet)) if runs else None,
-            "validation": (inline_svg(v) if (v := validation_figure(runs, training and training.get("baseline"), fleet))
+            "validation": (inline_svg(v) if (v := validation_figure(runs, summary and summary.get("baseline"), fleet))
                            else None),
-            "summary": training,
+            "summary": summary,
             "seed_rows": seed_rows(fm.get("PPO"), trainings),
             "across": (fm.get("PPO") or {}).get("across_seeds"),
             "bin_waits": (inline_svg(fig) if binned and (fig := bin_wait_figure(fm, binned, fleet)) else None),
@@ -504,32 +469,30 @@ def build_context(params) -> dict:
     trade = tradeoff_figure(sweep, paper_rows(sweep_fleet or 1000))
     sweep_train_s, sweep_starts = None, []
     if sweep:
-        from sim.sweep import alpha_dir
-
         st = sweep["settings"]
         trained = [a for a in st["alphas"] if st.get("start", {}).get(f"{a:g}", "scratch") != "main"]
-        done = [run_dir(alpha_dir(a), sweep_fleet, s) / "summary.json" for a in trained
-                for s in st.get("training_seeds", [params.seed])]
-        if all(p.exists() for p in done):
-            sweep_train_s = sum(read_json(p)["state"]["elapsed_s"] for p in done)
+        done = [training.read_summary(training.run_files(sweep_contract.alpha_dir(a), sweep_fleet, s).summary)
+                for a in trained for s in st.get("training_seeds", [])]
+        if done and all(done):
+            sweep_train_s = sum(d["state"]["elapsed_s"] for d in done)
         sweep_starts = [{"start": kind, "alphas": ", ".join(f"{a:g}" for a in st["alphas"] if st["start"][f"{a:g}"] == kind)}
                         for kind in ("warm", "main", "scratch") if kind in st.get("start", {}).values()]
     return {
         "title": "Rebalancing results: PPO and the benchmarks",
-        "alpha": params.alpha,
+        "alpha": alpha,
         "model": model,
-        "settings": met.get("settings", {}),
+        "settings": settings,
+        "columns": TABLE,
         "fleets": fleets,
         "tradeoff": inline_svg(trade) if trade else None,
         "sweep": sweep,
         "sweep_train_s": sweep_train_s,
         "sweep_starts": sweep_starts,
-        "workers": params.ray.workers,
         "bounds": bounds,
         "fleet_bound": fleet_bound,
         "binned": binned,
         "other": other,
-        "backpressure": backpressure_table(met, params.sim),
+        "backpressure": backpressure_table(readings.read()),
         "replay": replay_section(met),
         "abandonment": abandonment_section(met),
         "footer": f"Generated by reports.report_results from {model.get('source')} data, month {model.get('month')}.",
@@ -537,10 +500,8 @@ def build_context(params) -> dict:
 
 
 def main() -> None:
-    params = params_mod.load()
-    if not (EVAL_DIR / "metrics.json").exists():
-        raise UserError(f"{EVAL_DIR / 'metrics.json'}: not found (run the evaluate stage first)")
-    html = render("results.html.j2", **build_context(params))
+    load(ReportView)
+    html = render("results.html.j2", **build_context())
     with atomic_outputs(REPORT) as (tmp,):
         tmp.write_text(html)
     print(f"wrote {REPORT} ({len(html) / 1e6:.1f} MB)", file=sys.stderr)

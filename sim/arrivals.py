@@ -21,7 +21,7 @@ Time bins (a demand model with several bins, :mod:`sim.scenario`). The rates are
 piecewise constant: lambda_ij(b) in the steps of bin b (episode step 0 is the first
 bin's start). The process is then a non-homogeneous Poisson process drawn exactly,
 bin by bin, with the same two draws: the T per-second uniforms come first, as
-before, and second t of bin b is inverted through the CDF of Poisson(Lambda_b),
+with one bin, and second t of bin b is inverted through the CDF of Poisson(Lambda_b),
 Lambda_b = sum lambda_ij(b); then one uniform per passenger, in arrival order, and
 a passenger of bin b gets the pair (i, j) with probability lambda_ij(b) / Lambda_b
 (bin b's alias table). A bin whose rates are all 0 has Lambda_b = 0, its CDF is
@@ -29,7 +29,7 @@ a passenger of bin b gets the pair (i, j) with probability lambda_ij(b) / Lambda
 draws, bit for bit. The arguments named ``demand`` below take an (n, n) rate
 matrix (one bin) or anything with ``rates``, ``bin_offsets_s``, ``span_s`` and
 ``bins`` (a :class:`~sim.scenario.Scenario` or a
-:class:`~common.demand_model.DemandModel`); a horizon beyond the bins' span is a
+:class:`~common.contracts.demand_model.DemandModel`); a horizon beyond the bins' span is a
 :class:`~common.errors.UserError`.
 
 Patience (``sim.patience_s``, optional). With a mean patience P the k-th
@@ -47,7 +47,7 @@ from __future__ import annotations
 import functools
 from typing import NamedTuple
 
-import numba
+from sim.jit import numba
 import numpy as np
 
 STREAMS = ("arrivals", "policy")

@@ -68,7 +68,7 @@ from __future__ import annotations
 
 from operator import attrgetter
 
-import numba
+from sim.jit import numba
 import numpy as np
 
 from sim.arrivals import Arrivals, deadlines
@@ -106,7 +106,7 @@ _FIFTY_EIGHT = np.uint64(58)
 # The per-step code works on one episode's rows (v = st.v[b], ...) and keeps the
 # running totals in local scalars: stores through the state arrays in the inner
 # loop would serialise it. Indices are cast to unsigned (_U) so that numba does not
-# emit its negative-index wraparound test on every access (~1/3 of the time here).
+# emit its negative-index wraparound test on every access (a large share of a step's time here).
 @numba.njit(**_INLINE)
 def _next_due(bits, slot, word, m, clear):
     """Walk the nodes flagged in bits[slot], lowest first: (word, m) is the cursor, (-1, 0) to start.

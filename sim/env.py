@@ -24,7 +24,7 @@ the clock time of the decision, 2 pi (s_0 + t) / 86,400 with s_0 the first bin's
 start in seconds after midnight (sin and cos, so that 23:59 lies next to 00:00),
 and t / T the elapsed fraction of the episode's T = ``horizon_s`` steps (the
 policy's horizon: where the episode is truncated). With one bin the demand does
-not depend on the time and the observation is exactly the blocks, as before.
+not depend on the time and the observation is exactly the blocks.
 
 Action: ``MultiDiscrete([k + 1] * n)``. a_i = 0 keeps node i's vehicles; a_i = c
 in 1..k sends floor(dpr * v_i) idle vehicles (dpr = ``dispatch_ratio``, v_i =
@@ -35,13 +35,9 @@ no dpr and calls it tunable; ``sim.dispatch_ratio`` may give one per fleet.
 The defaults: 0.5 at 1,000 vehicles lets a node spread its surplus over
 successive decisions and keep vehicles for its own next passengers; at 600
 vehicles few nodes hold more than one or two idle vehicles, floor(0.5 v)
-moves none of a lone one, and 1.0 learns far faster (on the paper's demand,
-validation waits after 150 iterations: 9.8 min with 0.5, 3.2 min with 1.0,
-MaxWeight 4.4; at 1,000 vehicles after 275 iterations 1.0 still waited
-1.3 min where 0.5 was at 0.35). For scale, a naive "send towards the longest neighbouring queue"
-rule through this action space gives, on the paper-like test scenario (tests/scenarios.py), an average
-wait of 0.14 / 0.38 / 1.12 min at fleet 1000 and 12.6 / 5.0 / 2.6 min at 600
-for dpr 0.25 / 0.5 / 1 (MaxWeight: 0.26 and 1.9 min).
+moves none of a lone one, and 1.0 learns far faster there, while at 1,000
+vehicles 0.5 learns faster than 1.0 (the measurements, and what dpr does to
+a naive rule through this action space, are in docs/paper.md).
 
 Reward of a decision at step t: the paper's equation,
 
@@ -71,6 +67,7 @@ terminal state. With time bins ``horizon_s`` may not exceed the bins' span.
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -79,7 +76,8 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from common.demand_model import DAY_S
+from common.contracts.demand_model import DAY_S
+from common.params import PARAMS_FILE, NonNegFloat, StageParams
 from sim.arrivals import sample_episode
 from sim.core import BatchSim
 from sim.objective import Objective
@@ -90,7 +88,38 @@ ENV_ID = "sim/Rebalance-v0"
 TIME_FEATURES = 3  # sin and cos of the clock time, the elapsed fraction (with time bins only)
 EPISODE_KEYS = ("avg_wait_min", "total_wait_min", "evmt_miles", "rebalance_trips", "served", "arrivals",
                 "weighted_wait_s", "abandoned")
-_SIM, _REWARD = SimParams(), RewardParams()  # the env's defaults are the params file's defaults
+#: The env's settings that the params file supplies when the caller leaves them out (``sim`` keys,
+#: ``reward`` keys, and ``alpha``).
+SIM_KEYS = ("neighbors", "rebalance_interval", "horizon_s", "obs_due_intervals", "patience_s")
+REWARD_KEYS = ("evmt_unit", "queue_weights", "abandon_weight")
+
+
+class EnvView(StageParams):
+    alpha: NonNegFloat
+    sim: SimParams
+    reward: RewardParams
+
+
+class _FromParams:
+    def __repr__(self) -> str:
+        return "FROM_PARAMS"
+
+
+#: An env setting not given: its value is the params file's.
+FROM_PARAMS: Any = _FromParams()
+
+
+def settings(params: str | Path | None, fleet: int, given: dict) -> dict:
+    """The env's settings: ``given``, and for every one left :data:`FROM_PARAMS` the value of the params
+    file ``params`` (default ``params.yaml``), so that the env's defaults are the pipeline's."""
+    if not any(v is FROM_PARAMS for v in given.values()):
+        return dict(given)
+    from common.params import load
+
+    view = load(EnvView, PARAMS_FILE if params is None else params)
+    source = {"alpha": view.alpha, "dispatch_ratio": view.sim.dispatch_ratio_for(fleet),
+              **{k: getattr(view.sim, k) for k in SIM_KEYS}, **{k: getattr(view.reward, k) for k in REWARD_KEYS}}
+    return {k: (source[k] if v is FROM_PARAMS else v) for k, v in given.items()}
 
 _EPS = 1e-9
 
@@ -104,11 +133,8 @@ class Encoding:
 
     def __init__(
         self, scenario: Scenario, alpha: float, neighbors: int | str, dispatch_ratio: float, obs_due_intervals: int,
-        rebalance_interval: int = _SIM.rebalance_interval,
-        evmt_unit: str = _REWARD.evmt_unit,
-        queue_weights: str = _REWARD.queue_weights,
-        abandon_weight: float = _REWARD.abandon_weight,
-        horizon_s: int = _SIM.horizon_s,
+        rebalance_interval: int, evmt_unit: str, queue_weights: str, abandon_weight: float = 0.0, *,
+        horizon_s: int,
     ):
         if not 0.0 < dispatch_ratio <= 1.0:
             raise ValueError(f"dispatch_ratio must be in (0, 1], got {dispatch_ratio}")
@@ -132,7 +158,7 @@ class Encoding:
         self.single_action_space = spaces.MultiDiscrete(np.full(self.n, self.nbr.shape[1] + 1, dtype=np.int64))
 
     def _space(self) -> spaces.Box:
-        if not self.time_features:  # the one-bin space, exactly as before
+        if not self.time_features:  # the one-bin space: the blocks alone
             return spaces.Box(0.0, np.inf, shape=(self.obs_dim,), dtype=np.float32)
         counts = self.obs_dim - self.time_features
         low = np.concatenate([np.zeros(counts), [-1.0, -1.0, 0.0]]).astype(np.float32)
@@ -203,6 +229,21 @@ def _scenario(scenario: Scenario | None, model_dir, fleet: int) -> Scenario:
     return scenario.with_fleet(fleet)
 
 
+def _build(env, batch: int, scenario, model_dir, fleet: int, params, reward_scale: float, given: dict) -> None:
+    """What both envs hold: the scenario, the encoding, the batched core (``batch`` episodes)."""
+    s = settings(params, fleet, given)
+    env.scenario = _scenario(scenario, model_dir, fleet)
+    env.horizon_s = env.scenario.check_horizon(int(s["horizon_s"]))
+    env.enc = Encoding(env.scenario, s["alpha"], s["neighbors"], s["dispatch_ratio"], s["obs_due_intervals"],
+                       s["rebalance_interval"], s["evmt_unit"], s["queue_weights"], s["abandon_weight"],
+                       horizon_s=env.horizon_s)
+    env.patience_s = s["patience_s"]
+    env.alpha = env.enc.alpha
+    env.reward_scale = float(reward_scale)
+    env.sim = BatchSim(env.scenario, batch, env.horizon_s, s["rebalance_interval"],
+                       queue_weights=env.enc.objective.queue_weights)
+
+
 class RebalanceEnv(gym.Env):
     """One episode of the rebalancing SMDP (see the module docstring)."""
 
@@ -213,28 +254,24 @@ class RebalanceEnv(gym.Env):
         scenario: Scenario | None = None,
         model_dir: str | None = None,
         fleet: int = 1000,
-        alpha: float = 10.0,
-        neighbors: int | str = _SIM.neighbors,
-        dispatch_ratio: float = _SIM.dispatch_ratio,
-        rebalance_interval: int = _SIM.rebalance_interval,
-        horizon_s: int = _SIM.horizon_s,
-        obs_due_intervals: int = _SIM.obs_due_intervals,
+        alpha: float = FROM_PARAMS,
+        neighbors: int | str = FROM_PARAMS,
+        dispatch_ratio: float = FROM_PARAMS,
+        rebalance_interval: int = FROM_PARAMS,
+        horizon_s: int = FROM_PARAMS,
+        obs_due_intervals: int = FROM_PARAMS,
         reward_scale: float = 1.0,
-        evmt_unit: str = _REWARD.evmt_unit,
-        queue_weights: str = _REWARD.queue_weights,
-        patience_s: float | None = _SIM.patience_s,
-        abandon_weight: float = _REWARD.abandon_weight,
+        evmt_unit: str = FROM_PARAMS,
+        queue_weights: str = FROM_PARAMS,
+        patience_s: float | None = FROM_PARAMS,
+        abandon_weight: float = FROM_PARAMS,
+        params: str | Path | None = None,
     ):
         super().__init__()
-        self.scenario = _scenario(scenario, model_dir, fleet)
-        self.horizon_s = self.scenario.check_horizon(int(horizon_s))
-        self.enc = Encoding(self.scenario, alpha, neighbors, dispatch_ratio, obs_due_intervals, rebalance_interval,
-                            evmt_unit, queue_weights, abandon_weight, self.horizon_s)
-        self.patience_s = patience_s
-        self.alpha = self.enc.alpha
-        self.reward_scale = float(reward_scale)
-        self.sim = BatchSim(self.scenario, 1, horizon_s, rebalance_interval,
-                            queue_weights=self.enc.objective.queue_weights)
+        _build(self, 1, scenario, model_dir, fleet, params, reward_scale, dict(
+            alpha=alpha, neighbors=neighbors, dispatch_ratio=dispatch_ratio, rebalance_interval=rebalance_interval,
+            horizon_s=horizon_s, obs_due_intervals=obs_due_intervals, evmt_unit=evmt_unit,
+            queue_weights=queue_weights, patience_s=patience_s, abandon_weight=abandon_weight))
         self.observation_space = self.enc.single_observation_space
         self.action_space = self.enc.single_action_space
         self._started = False
@@ -293,28 +330,24 @@ class RebalanceVectorEnv(VectorEnv):
         scenario: Scenario | None = None,
         model_dir: str | None = None,
         fleet: int = 1000,
-        alpha: float = 10.0,
-        neighbors: int | str = _SIM.neighbors,
-        dispatch_ratio: float = _SIM.dispatch_ratio,
-        rebalance_interval: int = _SIM.rebalance_interval,
-        horizon_s: int = _SIM.horizon_s,
-        obs_due_intervals: int = _SIM.obs_due_intervals,
+        alpha: float = FROM_PARAMS,
+        neighbors: int | str = FROM_PARAMS,
+        dispatch_ratio: float = FROM_PARAMS,
+        rebalance_interval: int = FROM_PARAMS,
+        horizon_s: int = FROM_PARAMS,
+        obs_due_intervals: int = FROM_PARAMS,
         reward_scale: float = 1.0,
-        evmt_unit: str = _REWARD.evmt_unit,
-        queue_weights: str = _REWARD.queue_weights,
-        patience_s: float | None = _SIM.patience_s,
-        abandon_weight: float = _REWARD.abandon_weight,
+        evmt_unit: str = FROM_PARAMS,
+        queue_weights: str = FROM_PARAMS,
+        patience_s: float | None = FROM_PARAMS,
+        abandon_weight: float = FROM_PARAMS,
+        params: str | Path | None = None,
     ):
         self.num_envs = int(num_envs)
-        self.scenario = _scenario(scenario, model_dir, fleet)
-        self.horizon_s = self.scenario.check_horizon(int(horizon_s))
-        self.enc = Encoding(self.scenario, alpha, neighbors, dispatch_ratio, obs_due_intervals, rebalance_interval,
-                            evmt_unit, queue_weights, abandon_weight, self.horizon_s)
-        self.patience_s = patience_s
-        self.alpha = self.enc.alpha
-        self.reward_scale = float(reward_scale)
-        self.sim = BatchSim(self.scenario, self.num_envs, horizon_s, rebalance_interval,
-                            queue_weights=self.enc.objective.queue_weights)
+        _build(self, self.num_envs, scenario, model_dir, fleet, params, reward_scale, dict(
+            alpha=alpha, neighbors=neighbors, dispatch_ratio=dispatch_ratio, rebalance_interval=rebalance_interval,
+            horizon_s=horizon_s, obs_due_intervals=obs_due_intervals, evmt_unit=evmt_unit,
+            queue_weights=queue_weights, patience_s=patience_s, abandon_weight=abandon_weight))
         self.single_observation_space = self.enc.single_observation_space
         self.single_action_space = self.enc.single_action_space
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)

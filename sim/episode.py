@@ -72,7 +72,7 @@ class EpisodeResult:
             "avg_evmt_per_trip": self.avg_evmt_per_trip, "occupied_miles": self.occupied_miles,
             "avg_wait_served_min": self.served_wait_s / self.served / 60.0 if self.served else 0.0,
         }
-        if self.patience:  # only then: the outputs of a run without patience keep their keys, byte for byte
+        if self.patience:  # only then: a run without patience reports no abandonment keys at all
             out["abandoned"] = self.abandoned
             out["abandon_rate"] = self.abandon_rate
         return out

@@ -103,7 +103,7 @@ def binned_summary(scenario, horizon_s: int | None = None) -> dict | None:
     which bin that is, every bin's bound and the mean rate's."""
     if scenario.n_bins == 1:
         return None
-    from common.demand_model import clock
+    from common.contracts.demand_model import clock
 
     per_bin = bin_bounds(scenario, horizon_s)
     peak = max(range(len(per_bin)), key=lambda k: per_bin[k].min_fleet)

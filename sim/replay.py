@@ -1,7 +1,7 @@
 """Test episodes replayed from recorded trips (``eval.arrivals: replay``) instead of drawn from the Poisson model.
 
 The demand stage keeps the trips the model was fitted from (``recorded_trips.parquet`` in the model
-directory, :class:`common.demand_model.RecordedTrips`): every weekday window trip between two
+directory, :class:`common.contracts.demand_model.RecordedTrips`): every weekday window trip between two
 different zones, with its day, its pickup second since the window start, origin, destination and
 recorded trip time, and whether its day is held out (not among the first ``fit.holdout_fit_days``
 weekdays the model is fitted on). On the sample city those trips are the sample city's synthetic
@@ -39,7 +39,7 @@ import datetime as dt
 
 import numpy as np
 
-from common.demand_model import RecordedTrips
+from common.contracts.demand_model import RecordedTrips
 from common.errors import UserError
 from common.io import metric
 from sim.arrivals import Arrivals
@@ -159,7 +159,7 @@ def evaluation_episodes(model_dir, scenario: Scenario, horizon_s: int, patience_
     """The evaluation's replay episodes: the held-out days of ``model_dir``'s recorded trips, with an
     exponential patience of mean ``patience_s`` each when set (a fixed stream per episode), and with
     ``trip_time`` "recorded" (``eval.replay_trip_time``) each passenger's recorded trip time."""
-    from common import demand_model
+    from common.contracts import demand_model
     from sim.arrivals import patience_rng, with_patience
 
     recorded = demand_model.read_recorded(model_dir)
@@ -196,3 +196,19 @@ def rankings(poisson: dict, replayed: dict) -> dict:
                 entry["kendall_tau"], entry["p_value"] = metric(res.statistic), metric(res.pvalue)
         out[key] = entry
     return out
+
+
+def replay_block(fleets: dict, info: dict, data_source: str | None) -> dict:
+    """``metrics.json["replay"]``: every policy on the recorded trips (``fleets``: their metric blocks), and
+    where the trips came from (``data_source``: the sample city's are synthetic); the rankings beside the
+    Poisson episodes' are added by the stage, which has those metrics."""
+    return {
+        "data_source": data_source,
+        "synthetic": data_source == "sample",
+        **{k: info[k] for k in ("days", "trips_per_day", "window_s", "windows_per_episode", "days_repeat", "trips",
+                                "trip_time")},
+        **({"trip_time_s": info["trip_time_s"]} if "trip_time_s" in info else {}),
+        "episodes": len(info["episodes"]),
+        "episode_days": [e["days"] for e in info["episodes"]],
+        "fleets": fleets,
+    }

@@ -2,32 +2,27 @@
 
 :func:`run_episodes` runs a batch of episodes (given their passengers) under a
 policy and returns one :class:`~sim.core.EpisodeResult` each, after checking
-the core's invariants. Policies with a numba kernel (None, MaxWeight,
-BackPressure, Proportional) run entirely in compiled code
-(:func:`run_compiled`); any other policy, e.g. CostSensitive or PPO, is asked
-for each decision through ``decide_batch``. Both paths produce identical
-results for the kernel policies (tested).
+the core's invariants. A policy with a compiled kernel (``Policy.kernel``,
+:mod:`sim.policies.kernels`) runs entirely in compiled code (:func:`run_compiled`); a
+policy that plays whole batches itself (``Policy.play``, PPO's compiled actor) does so;
+any other policy, e.g. CostSensitive, is asked for each decision through
+``decide_batch``. Both paths produce identical results for the kernel policies
+(tested).
 """
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 
 from sim.arrivals import Arrivals
 from sim.core import BatchSim, EpisodeResult, InvalidActionError, moves_and_advance
-from sim.policies.backpressure import KERNEL_CODE as BP
-from sim.policies.backpressure import backpressure_kernel
+from sim.jit import numba
 from sim.policies.base import DecisionBatch, Policy
-from sim.policies.maxweight import KERNEL_CODE as MW
-from sim.policies.maxweight import maxweight_kernel
-from sim.policies.proportional import KERNEL_CODE as PROP
-from sim.policies.proportional import proportional_kernel
 
 
 @numba.njit(cache=True, nogil=True)
-def _run_compiled(st, net, code, nbr, kparams, clip, status, fleet):
-    """Run every episode of the batch to its horizon under kernel policy ``code``."""
+def _run_compiled(st, net, kernel, nbr, dist, kparams, clip, status, fleet):
+    """Run every episode of the batch to its horizon under the policy kernel ``kernel``."""
     B, n = st.v.shape
     k = nbr.shape[1]
     need = np.empty(n, np.int64)  # scratch: the kernels consume their copies of p and v
@@ -42,13 +37,7 @@ def _run_compiled(st, net, code, nbr, kparams, clip, status, fleet):
             for i in range(n):
                 need[i] = qlen[i]
                 spare[i] = v[i]
-            m = 0
-            if code == MW:
-                m = maxweight_kernel(need, spare, nbr, moves)
-            elif code == BP:
-                m = backpressure_kernel(need, spare, nbr, net.dist, kparams, moves)
-            elif code == PROP:
-                m = proportional_kernel(need, spare, nbr, moves, scratch)
+            m = kernel(need, spare, nbr, dist, kparams, moves, scratch)
             s = moves_and_advance(st, net, b, moves, m, clip, asked)
             if s != 0 and not clip:
                 status[b] = s
@@ -57,8 +46,10 @@ def _run_compiled(st, net, code, nbr, kparams, clip, status, fleet):
 
 def run_compiled(sim: BatchSim, policy: Policy, clip: bool = False) -> None:
     status = np.zeros(sim.batch_size, np.int64)
-    kparams = np.ascontiguousarray(policy.kernel_params(), dtype=np.float64)
-    _run_compiled(sim.st, sim.net, int(policy.kernel_code), policy.nbr, kparams, clip, status, int(sim.fleet))
+    # The kernel signature's arrays are C-ordered and writable (the scenario's are read-only).
+    kparams, nbr, dist = (np.require(a, dtype, ("C", "W")) for a, dtype in (
+        (policy.kernel_params(), np.float64), (policy.nbr, np.int64), (sim.net.dist, np.float64)))
+    _run_compiled(sim.st, sim.net, policy.kernel, nbr, dist, kparams, clip, status, int(sim.fleet))
     if status.any():
         b = int(np.flatnonzero(status)[0])
         raise InvalidActionError(f"{policy.name}: invalid decision in episode {b} from node {int(status[b]) - 1}")
@@ -92,9 +83,9 @@ def run_episodes(
                    capacity=max([a.count for a in arrivals] + [1]), queue_weights=queue_weights,
                    max_trip_s=max(trips + [0]))
     sim.reset(arrivals)
-    if compiled and policy.kernel_code is not None:
+    if compiled and policy.kernel is not None:
         run_compiled(sim, policy, clip=clip)
-    else:
+    elif not (compiled and policy.play(sim, clip)):
         run_python(sim, policy, due_intervals, clip=clip)
     if check:
         for b in range(sim.batch_size):

@@ -7,7 +7,7 @@ second from i to j, lambda_ii = 0), the deterministic travel times
 distances ``dist[i, j]`` = d_ij (miles), the speed used to turn one into the
 other, and the fleet size ``fleet`` = m.
 
-Time bins (:mod:`common.demand_model`, schema version 2). A scenario may carry the
+Time bins (:mod:`common.contracts.demand_model`, schema version 2). A scenario may carry the
 model's time-of-day bins: ``bins`` ([start, end) seconds after midnight, contiguous)
 and ``bin_lam[b]`` = lambda_ij(b), constant within bin b. Episode time 0 is the
 first bin's start, so bin b begins at step ``bin_offsets_s[b]``, and an episode
@@ -19,8 +19,8 @@ rate and, as the paper assumes, it holds over any horizon: nothing changes.
 
 The simulator has no demand of its own: a scenario comes from a demand-model
 directory (:func:`load_model_dir`, through the contract in
-:mod:`common.demand_model`) or from arrays a caller builds (tests). 
-:meth:`Scenario.to_model` turns one back into a :class:`~common.demand_model.DemandModel`,
+:mod:`common.contracts.demand_model`) or from arrays a caller builds (tests). 
+:meth:`Scenario.to_model` turns one back into a :class:`~common.contracts.demand_model.DemandModel`,
 so tests write model directories with the same writer as the pipeline.
 
 The fleet starts evenly spread: every zone gets ``m // n`` idle vehicles and
@@ -37,8 +37,8 @@ from pathlib import Path
 
 import numpy as np
 
-from common import demand_model
-from common.demand_model import DemandModel, TimeBins, clock
+from common.contracts import demand_model
+from common.contracts.demand_model import DemandModel, TimeBins, clock
 from common.errors import UserError
 
 

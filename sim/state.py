@@ -69,7 +69,7 @@ class Batch(NamedTuple):
     samples_p: np.ndarray  # (B, D, n) int32 p_i at each decision
     samples_v: np.ndarray  # (B, D, n) int32 v_i at each decision
     # Patience and own trip times, in two arrays: every array of the state costs reference-count updates
-    # at each decision (~1% of an episode per array). Rows and columns: DEADLINE ... and AB_NEXT ... above.
+    # at each decision, so fewer arrays mean a faster episode. Rows and columns: DEADLINE ... and AB_NEXT ... above.
     ab: np.ndarray  # (B, 4, cap) int32: deadlines d < T ascending, whose, passenger k's state, its trip time
     ab_count: np.ndarray  # (B, 7 + n) int64: next deadline, deadlines, flags, waits and counts of those who left
 

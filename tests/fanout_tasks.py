@@ -1,4 +1,4 @@
-"""Module-level functions for tests/test_fanout.py: Ray workers import them by name."""
+"""Module-level functions for tests/sim/test_fanout.py: Ray workers import them by name."""
 
 from __future__ import annotations
 

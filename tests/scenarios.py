@@ -108,7 +108,7 @@ def with_bins(scenario: Scenario, bins: tuple[tuple[int, int], ...], bin_lam: np
     their length-weighted mean as the demand-model contract has it (one bin: ``bin_lam[0]`` alone)."""
     from dataclasses import replace
 
-    from common.demand_model import mean_rate
+    from common.contracts.demand_model import mean_rate
 
     bin_lam = np.asarray(bin_lam, dtype=np.float64)
     if len(bins) < 2:

@@ -34,9 +34,9 @@ How the month is built (all counts at the default 6,896,317 rows):
 * C, 6,601,720 rows with pickups outside 08:00-09:00, spread over the 31 days (plus a few dated
   2019-11-30, 2020-01-01, 2008-12-31 and 2009-01-01). On a weekday a Manhattan zone's hours
   follow the hour-of-day profile measured on the real 2019 samples (:mod:`.profile`): its own,
-  for the 40 zones with at least 500 weekday trips there, else that of its service zone (Yellow
+  for the zones with at least 500 weekday trips there, else that of its service zone (Yellow
   Zone, Boro Zone). Its day is its calibrated morning times share[h] / share[8], every hour of
-  every zone then rescaled by one factor to the day's exact size of C (0.98 on 1-21 December).
+  every zone then rescaled by one factor to the day's exact size of C (docs/data.md gives it).
   The rows from the other boroughs, and weekends and Christmas everywhere, keep a synthetic
   daily profile; all of C keeps the gravity model of destinations (below);
 * B, 39,414 window rows with a pickup or dropoff outside Manhattan (airports, the other
@@ -57,11 +57,11 @@ Any other month (``data.months``, from 2009-02 on) is built the same way on its 
 (:mod:`.dates`): the same categories, the table's weekday rows over the weekdays of its days
 1-21 (always 15) and the weekend rows over its weekends of those days; its days 22 to the end
 carry clean rows at the first three weeks' weekday and weekend rates instead of December's
-quieter holidays, so several months make one stationary demand (October 2019: 362,931 window
-rows, 287,287 of them clean weekday rows). Its random streams are its own
-(``SeedSequence([seed, year, month])``), so a month's file does not depend on the other months;
-December 2019 keeps the master seed's streams and is, alone or among others, the file it
-always was. :func:`generate_months` writes several months into one directory.
+quieter holidays, so several months make one stationary demand (docs/data.md has October
+2019's counts). Its random streams are its own (``SeedSequence([seed, year, month])``), so a
+month's file does not depend on the other months; December 2019 uses the master seed's streams,
+so it is the same file alone or among others. :func:`generate_months` writes several months
+into one directory.
 
 With fewer rows (``data.sample_rows``, per month) C shrinks first; below the window's 294,597 rows every
 category shrinks in proportion (:func:`.funnel.category_sizes`), and each zone's trips per pair
@@ -115,8 +115,8 @@ from pipeline.samplecity.shapefile import write_zones, zone_features
 
 __all__ = ["generate", "generate_months"]
 
-#: 2.0: the published demand replaces the calibrated gravity model; 2.1: the weekday outside 8-9 AM
-#: follows the measured hourly profile (the window's rows unchanged).
+#: The generator's version, in the download manifest's facts: raised whenever the same arguments
+#: give other files (docs/data.md lists what each version changed).
 GENERATOR_VERSION = "2.1"
 #: The smallest month accepted (a floor, not a calibration): at 10,000 rows every category is
 #: scaled to 3.4% and the rarest ones are down to a few rows (the table's smallest zone 5, the

@@ -39,9 +39,9 @@ BOROUGH = "Manhattan"
 FEDERAL_HOLIDAYS = tuple(dt.date(YEAR, m, d) for m, d in (
     (1, 1), (1, 21), (2, 18), (5, 27), (7, 4), (9, 2), (10, 14), (11, 11), (11, 28)))
 #: Fewest trips for a zone's own profile (and a group's). The hour-8 share scales the zone's
-#: whole day in the sample city (day = morning hour x share[h] / share[8]); at 500 trips it
-#: rests on about 28 trips (5.5% of the weekday trips are in 8-9 AM here), a relative standard
-#: error of about 19%. 41 zones reach it, with 95% of the trips.
+#: whole day in the sample city (day = morning hour x share[h] / share[8]), so it must rest on
+#: enough 8-9 AM trips for its relative standard error to stay moderate; docs/data.md has what
+#: this floor gives on the real samples.
 MIN_TRIPS = 500
 #: The zone groups: the lookup's service_zone, which splits Manhattan into the yellow-cab zone
 #: (55 zones, Midtown and downtown to about 96th/110th Street) and the "Boro Zone" of Upper

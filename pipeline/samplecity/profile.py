@@ -11,13 +11,13 @@ pickups (the demand table's weekday count, :attr:`.demand.ZoneModel.weight`). Th
 C is the plan's (the funnel's category sizes are exact), so these weights are normalised over
 the day's Manhattan rows: all out-of-window hours are rescaled by one factor, the same for every
 zone and hour. :func:`profile_day_rows` gives the unscaled size: at the default month the plan's
-rows of C from Manhattan are 0.98 of it on the weekdays of 1-21 December (the measured day and
-the paper's funnel agree to 2%) and 0.76 on the quieter weekdays of 22-31 December. After
-cleaning, a weekday hour h other than 8 of 1-21 December keeps about 0.80 of the profile's
-level relative to the window's clean rows, in every zone alike (0.98 x 0.88 of C's Manhattan
-trips staying in Manhattan, :data:`.demand.DAY_MIX`, x the 93% without dirt): the hours other
-than 8 have the profile's shape, and hour 8 stands about 1.25 times above it. The funnel's
-exact size of C leaves no room to close that gap.
+rows of C from Manhattan are a little below it on the weekdays of 1-21 December (the measured
+day and the paper's funnel nearly agree) and well below it on the quieter weekdays of 22-31
+December. After cleaning, a weekday hour h other than 8 of 1-21 December keeps less than the
+profile's level relative to the window's clean rows, in every zone alike (that factor, times the
+share of C's Manhattan trips staying in Manhattan, :data:`.demand.DAY_MIX`, times the share
+without dirt): the hours other than 8 have the profile's shape, and hour 8 stands above it.
+The funnel's exact size of C leaves no room to close that gap. docs/data.md gives the factors.
 
 The rows from the other boroughs, the airports and the unknown zones, whose IDs are synthetic,
 keep the synthetic weekday shape :data:`.month.HOURLY_WEEKDAY`; weekends and Christmas keep

@@ -55,7 +55,7 @@ METER_PER_MILE = 2.5
 METER_PER_MINUTE = 0.25
 JFK_FLAT_FARE = 52.0         # TLC 2019: flat fare between JFK and Manhattan
 #: Fixed part of a Newark fare, plus the per-mile rate (synthetic: the TLC's 2019 rule is the
-#: metered fare plus a $17.50 Newark surcharge; kept as drawn so the files do not change).
+#: metered fare plus a $17.50 Newark surcharge; the TLC's rule would change every sample month's bytes).
 NEWARK_BASE = 20
 #: TLC 2019 "extra": 50 cents overnight (20:00-06:00), $1 on weekdays 16:00-20:00.
 OVERNIGHT_SURCHARGE, OVERNIGHT_FROM, OVERNIGHT_UNTIL = 0.5, 20, 6

@@ -11,10 +11,10 @@ depends on those modules only and is not rerun when a policy is added.
 Neighbourhoods. The paper does not give k. ``sim.neighbors`` defaults to
 ``min(30, n-1)``, the authors' final configurations: 30, capped at the network's
 size, so every other zone of the paper's 20 (k = 19) and 30 of the whole
-network's 64. On the paper's own demand and distances k = 19 reproduces the
-paper's MaxWeight and Proportional trip statistics (MaxWeight: about 1.15 mi per
-empty trip, the paper 1.23); k = 15 does not. Small k starves MaxWeight: with
-k = 5 whole neighbourhoods of pickup-heavy zones run dry.
+network's 64. On the paper's own demand and distances k = 19 comes close to the
+paper's MaxWeight and Proportional trip statistics, and a smaller k does not
+(docs/paper.md has the figures). Small k starves MaxWeight: whole
+neighbourhoods of pickup-heavy zones run dry.
 """
 
 from __future__ import annotations

@@ -20,8 +20,7 @@ time, re-scoring after each.
   MaxWeight, beside it, also pulls only to queues. The needy node with the
   longest remaining queue (ties: lower index) pulls from its best-scoring
   neighbour, v_j counting the vehicles j still has to spare; a node stops
-  when its queue is covered or its best score is <= 0. (The reading used
-  before these options existed; bit-identical under ``waiting``/``log``.)
+  when its queue is covered or its best score is <= 0.
 * ``all``: every node may pull while some neighbour's score is positive: the
   text defines j* for every node i and limits dispatch only by the sign of
   the score, and backpressure (Tassiulas & Ephremides; Kanoria & Qian) moves
@@ -41,11 +40,10 @@ time, re-scoring after each.
   node that has just received can send one of its own idle vehicles straight
   back when f(L_j) - f(L_j - 1) + f(L_i + 1) - f(L_i) > 2 d_ji, so y_ij and
   y_ji may both be positive within one decision. A linear f with beta above
-  the shortest distances does this massively (paper's episode, fleet 1000:
-  34,000-83,000 trips, 40-67% of them such exchanges). Where f's increments
-  at >= 1 vehicle stay below the shortest distance, as with the default
-  (sqrt, 0.25 mi: at most 0.10 mi against 0.18 mi), no vehicle can be sent
-  straight back, and on the paper's episode no pair exchanged any.
+  the shortest distances does this massively: many of its trips are such
+  exchanges (docs/paper.md). Where f's increments at >= 1 vehicle stay below
+  the shortest distance, as with the default (sqrt, 0.25 mi: at most 0.10 mi
+  against the 0.18 mi of the paper's table), no vehicle can be sent straight back.
 
 Termination (every pull). Each move sends one of the origin's own idle
 vehicles, and nothing gives a node idle vehicles back during the decision, so
@@ -72,40 +70,35 @@ ones:
   (2/3) v^(3/2), between the two (a vehicle is fetched from d miles by a
   needy node only from an origin with more than (d / beta)^2 vehicles).
 
-Which reading (``READINGS``, ``DEFAULT``). Every reading in ``READINGS`` was run
+Which reading (the ``readings`` stage, :mod:`sim.readings`). Every reading is run
 on the paper's own test episode (its 20 zones, lambda from the authors'
 published interarrival table, d from its distance table, t = d at 10 mph,
 46,377 arrivals, k = 19) at fleets 1000 and 600 and compared with the paper's
 BackPressure (35,362 trips of 0.55 mi, 0.75 min wait; 19,418 trips of 0.53 mi,
-19.92 min) by the mean absolute log-ratio of those six numbers. Closest:
-``all_before``, ``sqrt``, beta = 0.25 mi (0.34: 15,026 trips of 0.65 mi, 0.46
-min; 12,420 trips of 0.55 mi, 20.72 min), then ``all_before``/``log``/0.4 (0.35)
-and ``all``/``sqrt``/0.25 (0.36); ``waiting``/``log``/1 mi, the old default,
-scores 0.90 (it waits 1.48 min at fleet 600, where the paper's BackPressure
-waits 19.92, 4.6 times its MaxWeight). That reading is the default: the paper's
-BackPressure is a rule that pulls to every node but serves far queues poorly.
-What none reproduces is the paper's trip count at fleet 1000: without
-exchanges no reading makes more than about 20,000 trips (paper: 35,362); only
-``all_before`` with a linear f (beta 0.25: 34,147 trips of 0.47 mi at 1000,
-19,905 of 0.58 mi at 600) gets there, by exchanging vehicles between near
-zones, and it then serves almost every passenger at once (0.01 and 5.8 min).
-The waits are sensitive to beta near the default (0.225 mi: 3.7 and 23.9 min;
-0.275 mi: 0.18 and 18.0 min), where the largest supplies just reach the far
-queues.
+19.92 min) by the mean absolute log-ratio of those six numbers. The default is
+the closest, ``all_before``, ``sqrt``, beta = 0.25 mi, and the pull rules that
+only fetch for waiting passengers are far from it: the paper's BackPressure is
+a rule that pulls to every node but serves far queues poorly, so that at fleet
+600 it waits several times as long as its MaxWeight. What none reproduces is
+the paper's trip count at fleet 1000 without exchanges: only ``all_before``
+with a linear f gets there, by exchanging vehicles back and forth between near
+zones, and it then serves almost every passenger at once. The waits are
+sensitive to beta near the default, where the largest supplies just reach the
+far queues. The scores and the figures of each reading are in docs/paper.md
+(and, for a run, in ``results/readings/backpressure.json`` and its report).
 """
 
 from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 
 from common.errors import UserError
+from sim.jit import numba
 from sim.policies.base import Decision, Policy, moves_to_y
-from sim.policies.kernels import append_move, longest_queue, send_one
+from sim.policies.kernels import append_move, compiled, longest_queue, send_one
 
-KERNEL_CODE = 2
 _U = np.uintp
 
 PULLS = ("waiting", "all", "all_before")  # backpressure_pull, in kernel-code order
@@ -208,48 +201,36 @@ def backpressure_kernel(need, spare, nbr, dist, kparams, moves):
     return _pull_waiting(need, spare, nbr, dist, beta, shape, moves)
 
 
-def reading_label(pull: str, f: str, beta: float) -> str:
-    return f"{pull}, {f}, beta={beta:g} mi"
-
-
-def _reading(pull: str, f: str, beta: float) -> dict:
-    return {"backpressure_pull": pull, "backpressure_f": f, "backpressure_scale_miles": float(beta),
-            "label": reading_label(pull, f, beta)}
-
-
-#: The readings compared with the paper on its own test episode (see the module docstring): pull x f x beta.
-READINGS: tuple[dict, ...] = tuple(
-    _reading(pull, f, beta) for pull in PULLS for f in SHAPES for beta in (0.1, 0.25, 0.4, 0.5, 1.0, 2.0))
-
-#: The reading the ``sim`` defaults select (closest to the paper's Tables 1-2).
-DEFAULT: dict = _reading("all_before", "sqrt", 0.25)
+@compiled
+def _kernel(need, spare, nbr, dist, kparams, moves, scratch):
+    return backpressure_kernel(need, spare, nbr, dist, kparams, moves)
 
 
 class BackPressure(Policy):
     name = "BackPressure"
     color = "#2e8b57"
-    kernel_code = KERNEL_CODE
+    kernel = _kernel
 
-    def __init__(self, scenario, config=None):
+    def __init__(self, scenario, config):
         super().__init__(scenario, config)
         for key, allowed in (("backpressure_pull", PULLS), ("backpressure_f", SHAPES)):
-            if getattr(self.config, key) not in allowed:
+            if getattr(self.config.sim, key) not in allowed:
                 raise UserError(f"BackPressure: {key} must be one of {', '.join(allowed)}, "
-                                f"got {getattr(self.config, key)!r}")
+                                f"got {getattr(self.config.sim, key)!r}")
         if not self.beta > 0:
             raise UserError(f"BackPressure: backpressure_scale_miles must be > 0, got {self.beta}")
 
     @property
     def beta(self) -> float:
-        return float(self.config.backpressure_scale_miles)
+        return float(self.config.sim.backpressure_scale_miles)
 
     @property
     def pull(self) -> str:
-        return str(self.config.backpressure_pull)
+        return str(self.config.sim.backpressure_pull)
 
     @property
     def shape(self) -> str:
-        return str(self.config.backpressure_f)
+        return str(self.config.sim.backpressure_f)
 
     def kernel_params(self) -> np.ndarray:
         return np.array([self.beta, float(PULLS.index(self.pull)), float(SHAPES.index(self.shape))])

@@ -20,18 +20,19 @@ raises :class:`~sim.core.InvalidActionError` on a violation.
 
 ``decide_batch`` is what the simulator calls; the default loops ``decide``
 over the active episodes. Any policy works through it, and may call a numba
-kernel of its own from there. The paper's benchmarks also set ``kernel_code``
-(and ``kernel_params()``, the kernel's float parameters), which lets
+kernel of its own from there. The paper's benchmarks also set ``kernel``, a
+compiled function of one fixed signature (:mod:`sim.policies.kernels`), and
+``kernel_params()``, its float parameters, which lets
 :func:`sim.runner.run_episodes` run whole episodes in compiled code without
-returning to Python; that speed-up is a dispatch line in :mod:`sim.runner`
-per kernel, because numba caches no function that takes another as a value.
-A learned policy (``PPO``) implements ``decide_batch`` like any other.
+returning to Python; the kernel is defined in the policy's own module, so a
+compiled policy is one file too. A learned policy (``PPO``) implements
+``decide_batch`` like any other.
 
 Registry. A subclass that sets ``name`` registers itself under that name in
 :data:`REGISTRY` when its module is imported; :mod:`sim.policies` imports
 every module of the package, so a new policy is one new module. The name is
 what params (``eval.policies``), ``metrics.json`` and both reports use.
-``color`` (optional) is its colour in the reports.
+``color`` (optional) is its colour in the reports (the evaluation writes it into its metrics).
 """
 
 from __future__ import annotations
@@ -42,35 +43,17 @@ from typing import ClassVar
 import numpy as np
 
 from sim.scenario import Scenario
+from sim.schema import SimParams
 
 
 @dataclass(frozen=True)
 class PolicyConfig:
-    """Settings the benchmark policies read (from the ``sim`` params section)."""
+    """What a policy is built with: the ``sim`` params section (k of Neighbor(i) and each benchmark's own
+    keys), and for a learned policy where its weights are and which training seed's it loads."""
 
-    neighbors: int | str = "all"  # k of Neighbor(i); "all": every other zone
-    interval_s: int = 100  # Delta, the rebalancing interval
-    due_intervals: int = 3  # K, the look-ahead of Decision.due
-    backpressure_scale_miles: float = 0.25  # beta (miles) of BackPressure's score function f
-    backpressure_pull: str = "all_before"  # waiting | all | all_before: who pulls, on what score
-    backpressure_f: str = "sqrt"  # log | linear | sqrt: shape of f (beta ln(1 + v), beta v, beta sqrt(v))
-    costsensitive_time_limit_s: float = 2.0  # HiGHS time limit per decision
-    costsensitive_lookahead_intervals: int = 1  # H: CostSensitive counts vehicles due within H intervals
-    costsensitive_pairs: str = "all"  # all (the paper's complete graph) | surplus_to_short (the sparser program)
-    models_dir: str = "models"  # where learned policies find their weights (PPO: <models_dir>/ppo/fleet_<m>/seed_<s>)
-    seed: int = 0  # which training seed's weights a learned policy loads
-
-    @classmethod
-    def from_params(cls, sim, models_dir: str = "models") -> PolicyConfig:
-        return cls(
-            neighbors=sim.neighbors, interval_s=sim.rebalance_interval, due_intervals=sim.obs_due_intervals,
-            backpressure_scale_miles=sim.backpressure_scale_miles,
-            backpressure_pull=sim.backpressure_pull, backpressure_f=sim.backpressure_f,
-            costsensitive_time_limit_s=sim.costsensitive_time_limit_s,
-            costsensitive_lookahead_intervals=sim.costsensitive_lookahead_intervals,
-            costsensitive_pairs=sim.costsensitive_pairs,
-            models_dir=str(models_dir),
-        )
+    sim: SimParams
+    models_dir: str = "models"  # PPO: <models_dir>/ppo/fleet_<m>/seed_<s>/policy.pt
+    seed: int | None = None  # the training seed of a learned policy
 
 
 @dataclass(frozen=True)
@@ -118,7 +101,7 @@ class Policy:
     name: ClassVar[str] = "?"
     color: ClassVar[str | None] = None
     learned: ClassVar[bool] = False  # True: needs trained weights (under PolicyConfig.models_dir)
-    kernel_code: ClassVar[int | None] = None
+    kernel: ClassVar = None  # a compiled policy's cfunc (sim.policies.kernels)
 
     def __init_subclass__(cls, **kwargs) -> None:
         super().__init_subclass__(**kwargs)
@@ -129,15 +112,15 @@ class Policy:
     due_intervals: int = 0  # look-ahead the policy needs in Decision.due (the runner provides at least this)
     uses_neighbors: ClassVar[bool] = True
 
-    def __init__(self, scenario: Scenario, config: PolicyConfig | None = None):
+    def __init__(self, scenario: Scenario, config: PolicyConfig):
         self.scenario = scenario
-        self.config = config or PolicyConfig()
+        self.config = config
         self.n = scenario.n
-        k = scenario.neighbor_count(self.config.neighbors)
+        k = scenario.neighbor_count(config.sim.neighbors)
         self.nbr = scenario.neighbors(k if self.uses_neighbors else min(k, self.n - 1))
 
     def kernel_params(self) -> np.ndarray:
-        """Float parameters of the compiled kernel (``kernel_code``), in the kernel's order."""
+        """Float parameters of the compiled kernel (``kernel``), in the kernel's order."""
         return np.zeros(0)
 
     def reset(self) -> None:
@@ -145,6 +128,11 @@ class Policy:
 
     def decide(self, d: Decision) -> np.ndarray:
         raise NotImplementedError
+
+    def play(self, sim, clip: bool = False) -> bool:
+        """Play the episodes of ``sim`` (a :class:`sim.core.BatchSim`) to their horizon by itself, in compiled
+        code of its own, and return True; or return False and be asked decision by decision (the default)."""
+        return False
 
     def decide_batch(self, db: DecisionBatch) -> np.ndarray:
         y = np.zeros((db.batch_size, self.n, self.n), np.int64)

@@ -17,13 +17,14 @@ default 1) rebalancing intervals; and M = sum_i v_i, the vehicles available
 soon in the whole system. Then v^d = floor((M - sum_i max(p_i - v_i, 0)) / n)
 is an even share of those vehicles net of the passengers they cannot cover,
 and sum_i v^d <= M, so the program is feasible whenever the idle vehicles can
-be moved where needed. (We also tried Zhang & Pavone's "owned" vehicles, idle
-plus *all* vehicles en route, for which M is the fleet exactly: it counts
-passenger trips still 20 minutes from their destination as supply there, and
-on the paper-like test scenario (tests/scenarios.py) it lets queues build at the pickup-heavy zones
-until the policy stops rebalancing even with 1000 vehicles. With H = 1 it
-reproduces the paper's finding: best waits at fleet 1000, collapse at 600,
-where the unmet passengers exceed M and v^d drops to 0.) Only idle vehicles
+be moved where needed. (Zhang & Pavone's "owned" vehicles, idle plus *all*
+vehicles en route, for which M is the fleet exactly, count passenger trips
+still far from their destination as supply there, which lets queues build at
+the pickup-heavy zones until the policy stops rebalancing even at a fleet
+where the paper's CostSensitive does well. With H = 1 our reading keeps only
+the vehicles that can serve soon and gives the paper's pattern: best waits at fleet 1000,
+collapse at 600, where the unmet passengers exceed M and v^d drops to 0;
+docs/paper.md has the evidence.) Only idle vehicles
 can be moved: y_ij >= 0 integer with sum_j y_ij <= idle_i, over all pairs
 i != j (the paper's program is over the complete graph, not Neighbor(i)).
 ``sim.costsensitive_pairs: surplus_to_short`` keeps only the pairs from a
@@ -49,13 +50,14 @@ the answer depends neither on HiGHS's pivoting nor on batching.
 Solver. ``scipy.optimize.milp`` (HiGHS). The episodes of a batch that need a
 solve at the same decision step go into one block-diagonal program (their
 blocks are independent, so its optimum is each block's optimum): scipy's
-wrapper costs about 2 ms per call, more than HiGHS itself. The constraint matrix is a network
+wrapper costs more per call than HiGHS itself (docs/performance.md). The constraint matrix is a network
 matrix (totally unimodular: substitute z_i = sum_j y_ij and each column has
 one +1 in a balance row and one in a definition row), so every basic optimal
 solution of the LP relaxation is integral; we solve the relaxation first
-(about 5x faster than HiGHS's MIP driver here), check integrality, and
-re-solve with ``integrality=1`` if any entry is fractional (counted as
-``integral_resolves``; never seen so far). A solver time limit
+(much faster than HiGHS's MIP driver), check integrality, and re-solve with
+``integrality=1`` if any entry is fractional (counted as
+``integral_resolves``: a guard, which total unimodularity says a basic
+optimum never needs). A solver time limit
 (``sim.costsensitive_time_limit_s``) that stops HiGHS with a solution keeps it
 (``time_limit``); one that stops it without a solution, or any other failure,
 falls back to y = 0 (``failed``). All counters are reported per run.
@@ -109,7 +111,7 @@ class CostSensitive(Policy):
     color = "#6a4c93"
     uses_neighbors = False  # the program is over the complete graph
 
-    def __init__(self, scenario: Scenario, config: PolicyConfig | None = None):
+    def __init__(self, scenario: Scenario, config: PolicyConfig):
         super().__init__(scenario, config)
         n = self.n
         self.tt = np.asarray(scenario.tt, np.float64)
@@ -128,7 +130,7 @@ class CostSensitive(Policy):
     @property
     def due_intervals(self) -> int:
         """Look-ahead H this policy needs in Decision.due."""
-        return self.config.costsensitive_lookahead_intervals
+        return self.config.sim.costsensitive_lookahead_intervals
 
     def available(self, d: Decision) -> np.ndarray:
         """v_i: idle at i plus vehicles reaching i within H intervals."""
@@ -166,7 +168,7 @@ class CostSensitive(Policy):
     def _program(self, idle, owned, vd, short) -> _Program:
         n = self.n
         pairs = self._pairs[idle[self._pairs[:, 0]] > 0]  # only idle vehicles can leave
-        if self.config.costsensitive_pairs == "surplus_to_short":
+        if self.config.sim.costsensitive_pairs == "surplus_to_short":
             # The sparser program: only from stations above v^d to stations below it. Sending from a
             # station at or below v^d only to refill it from elsewhere costs more wherever travel
             # times obey the triangle inequality, so the optimum rarely differs; far fewer columns.
@@ -199,7 +201,7 @@ class CostSensitive(Policy):
         c = np.concatenate([p.c for p in progs])
         res = milp(c, constraints=cons, bounds=Bounds(0, np.inf),
                    integrality=np.ones(len(c)) if integral else None,
-                   options={"time_limit": float(self.config.costsensitive_time_limit_s)})
+                   options={"time_limit": float(self.config.sim.costsensitive_time_limit_s)})
         parts = None if res.x is None else [res.x[col0[q]:col0[q + 1]] for q in range(len(progs))]
         return res.status, parts
 

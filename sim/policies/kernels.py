@@ -1,9 +1,33 @@
-"""Compiled pieces the queue-serving kernels (MaxWeight, BackPressure) share."""
+"""What a compiled policy is: its kernel's signature, and the pieces the queue-serving kernels share.
+
+A policy that decides in compiled code sets ``kernel`` to a numba ``cfunc`` of :data:`KERNEL_SIG`
+(:func:`compiled`), so :func:`sim.runner.run_episodes` runs whole episodes without returning to Python.
+Every kernel has the same signature, so the runner's loop is compiled (and cached) once for all of them
+and calls the policy's kernel through its address:
+
+    kernel(need, spare, nbr, dist, kparams, moves, scratch) -> rows written to moves
+
+``need`` (n,): passengers still waiting, ``spare`` (n,): idle vehicles, both scratch copies the kernel
+may consume; ``nbr`` (n, k): Neighbor(i) nearest first; ``dist`` (n, n): d_ij in miles; ``kparams``: the
+policy's float parameters (``Policy.kernel_params``); ``moves``: room for max(sum spare, n k) rows of
+(origin, destination, vehicles); ``scratch`` (2, k) int64. The decision is the moves' first rows.
+"""
 
 from __future__ import annotations
 
-import numba
 import numpy as np
+from numba import types
+
+from sim.jit import numba
+
+_I1, _I2, _F1, _F2 = types.int64[::1], types.int64[:, ::1], types.float64[::1], types.float64[:, ::1]
+#: The signature of every compiled policy's kernel (see the module docstring).
+KERNEL_SIG = types.int64(_I1, _I1, _I2, _F2, _F1, _I2, _I2)
+
+
+def compiled(kernel):
+    """The policy kernel ``kernel`` (a Python function of the module docstring's signature) as a cached cfunc."""
+    return numba.cfunc(KERNEL_SIG, cache=True)(kernel)
 
 _U = np.uintp  # unsigned indices: numba then skips its negative-index test
 

@@ -23,13 +23,13 @@ spare of its origin, so sum_j y_ij <= v_i holds by construction.
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 
-from sim.policies.base import Decision, Policy, moves_to_y
-from sim.policies.kernels import longest_queue, send_one
+from sim.jit import numba
 
-KERNEL_CODE = 1
+from sim.policies.base import Decision, Policy, moves_to_y
+from sim.policies.kernels import compiled, longest_queue, send_one
+
 _U = np.uintp
 
 
@@ -61,10 +61,15 @@ def maxweight_kernel(need, spare, nbr, moves):
         m = send_one(moves, m, j, i, need, spare)
 
 
+@compiled
+def _kernel(need, spare, nbr, dist, kparams, moves, scratch):
+    return maxweight_kernel(need, spare, nbr, moves)
+
+
 class MaxWeight(Policy):
     name = "MaxWeight"
     color = "#1f5f99"
-    kernel_code = KERNEL_CODE
+    kernel = _kernel
 
     def decide(self, d: Decision) -> np.ndarray:
         moves = np.zeros((int(np.sum(d.v)) + 1, 3), np.int64)

@@ -3,7 +3,7 @@
 The agent is trained by the ``train`` stage (:mod:`sim.train`) for one fleet
 size and training seed at a time; the policy for fleet m and seed s is read from
 ``<models_dir>/ppo/fleet_<m>/seed_<s>/policy.pt`` (``PolicyConfig.models_dir``,
-``PolicyConfig.seed``). At
+``PolicyConfig.seed``; :mod:`common.contracts.training`). At
 each decision it encodes the state as :class:`sim.env.Encoding` does in
 training (with time bins, the clock time and t / T of the training horizon too),
 takes each node's most likely action, and turns the actions into y. A policy
@@ -20,17 +20,14 @@ from pathlib import Path
 
 import numpy as np
 
+from common.contracts import training as contract
 from common.errors import UserError
 from sim.policies.base import Policy, PolicyConfig
 
 
-def run_dir(root: str | Path, fleet: int, seed: int) -> Path:
-    """The folder of the training run of (fleet, seed) under ``root`` (models/ppo, or an alpha's)."""
-    return Path(root) / f"fleet_{fleet}" / f"seed_{seed}"
-
-
-def policy_path(models_dir: str | Path, fleet: int, seed: int = 0) -> Path:
-    return run_dir(Path(models_dir) / "ppo", fleet, seed) / "policy.pt"
+def policy_path(models_dir: str | Path, fleet: int, seed: int) -> Path:
+    """The train stage's ``policy.pt`` of (fleet, seed) under a models folder (``models``)."""
+    return contract.policy_path(fleet, seed, Path(models_dir) / contract.MODELS.name)
 
 
 class PPO(Policy):
@@ -40,8 +37,9 @@ class PPO(Policy):
     color = "#c0392b"
     learned = True
 
-    def __init__(self, scenario, config: PolicyConfig | None = None):
-        config = config or PolicyConfig()
+    def __init__(self, scenario, config: PolicyConfig):
+        if config.seed is None:
+            raise UserError("PPO: which training seed's policy to load is not given (PolicyConfig.seed)")
         self._load(policy_path(config.models_dir, scenario.fleet, config.seed), scenario)
 
     @classmethod
@@ -59,13 +57,17 @@ class PPO(Policy):
         return self
 
     def _load(self, path: Path, scenario) -> None:
-        from sim.agent import Agent, RunningMeanStd, load_checkpoint
+        from sim.ppo.agent import RunningMeanStd, make_agent, obs_groups
+        from sim.ppo.checkpoint import POLICY_FORMAT, load
         from sim.env import Encoding
 
         if not path.exists():
             raise UserError(f"{path}: no trained PPO policy for fleet {scenario.fleet} at this seed "
                             f"(run the train stage)")
-        blob = load_checkpoint(path)
+        blob = load(path)
+        if blob.get("format") != POLICY_FORMAT:
+            raise UserError(f"{path}: a policy file of format {blob.get('format')}, this version reads format "
+                            f"{POLICY_FORMAT}: retrain it (dvc repro train)")
         settings = json.loads(blob["settings"])
         if list(settings["zones"]) != list(scenario.zone_ids):
             raise UserError(f"{path}: trained on zones {settings['zones']}, not this scenario's zones")
@@ -74,11 +76,12 @@ class PPO(Policy):
                        spec["rebalance_interval"], spec["evmt_unit"], spec["queue_weights"],
                        horizon_s=spec["horizon_s"])
         _check_observation(path, blob, settings, enc)
-        agent = Agent(enc.obs_dim, enc.n, int(enc.single_action_space.nvec[0]), cfg["hidden"], cfg["layers"])
+        agent = make_agent(cfg["architecture"], enc, cfg["hidden"], cfg["layers"], cfg["zone_hidden"],
+                           cfg["zone_embed"])
         agent.load_state_dict(blob["agent"])
         rms = None
         if blob["obs_rms"]:
-            rms = RunningMeanStd((enc.obs_dim,))
+            rms = RunningMeanStd((enc.obs_dim,), obs_groups(cfg["architecture"], enc))
             rms.load(blob["obs_rms"])
         self._setup(agent, rms, enc)
 
@@ -92,7 +95,7 @@ class PPO(Policy):
         self.obs_rms = obs_rms
         self.enc = encoding
         self.scenario = encoding.scenario
-        self.config = PolicyConfig(neighbors=encoding.nbr.shape[1], due_intervals=encoding.k_intervals)
+        self.config = None  # a trained agent carries its own settings (its encoding's k and K)
         self.n = encoding.n
         self.nbr = encoding.nbr
         self.due_intervals = encoding.k_intervals
@@ -100,11 +103,21 @@ class PPO(Policy):
     def actions(self, p, v, due, in_transit, t=None) -> np.ndarray:
         import torch
 
-        from sim.agent import normalize_obs
+        from sim.ppo.agent import normalize_obs
 
         obs = normalize_obs(self.enc.observe_arrays(p, v, due, in_transit, t), self.obs_rms)
         with torch.no_grad():
             return self.agent.greedy(torch.from_numpy(obs)).numpy()
+
+    def play(self, sim, clip: bool = False) -> bool:
+        """Play a whole batch of episodes greedily in compiled code (:mod:`sim.ppo.rollout`), when they
+        all start at step 0; False (nothing done) otherwise."""
+        if (sim.t != 0).any():
+            return False
+        from sim.ppo.rollout import play_loaded
+
+        play_loaded(sim, self.enc, self.agent, self.obs_rms, None, learn=False, greedy=True)
+        return True
 
     def decide_batch(self, db) -> np.ndarray:
         a = self.actions(db.p, db.v, db.due, db.in_transit, db.t)
@@ -121,8 +134,8 @@ class PPO(Policy):
 def _check_observation(path: Path, blob: dict, settings: dict, enc) -> None:
     """A one-line UserError where the policy's input is not this scenario's observation (e.g. time bins).
 
-    The trained size is read from the weights themselves, so policies saved before the settings
-    recorded it are checked too; ``settings["bins"]`` (recorded for a multi-bin model) says why.
+    The trained size is read from the weights themselves, so a policy whose settings do not record
+    it is checked too; ``settings["bins"]`` (recorded for a multi-bin model) says why.
     """
     trained = int(blob["agent"]["actor.0.weight"].shape[1])
     if trained == enc.obs_dim:

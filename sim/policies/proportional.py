@@ -17,12 +17,11 @@ independently from the same p.
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 
+from sim.jit import numba
 from sim.policies.base import Decision, Policy, moves_to_y
-
-KERNEL_CODE = 3
+from sim.policies.kernels import compiled
 
 
 @numba.njit(cache=True, nogil=True)
@@ -68,10 +67,15 @@ def proportional_kernel(p, v, nbr, moves, scratch):
     return m
 
 
+@compiled
+def _kernel(need, spare, nbr, dist, kparams, moves, scratch):
+    return proportional_kernel(need, spare, nbr, moves, scratch)
+
+
 class Proportional(Policy):
     name = "Proportional"
     color = "#b8860b"
-    kernel_code = KERNEL_CODE
+    kernel = _kernel
 
     def decide(self, d: Decision) -> np.ndarray:
         k = self.nbr.shape[1]

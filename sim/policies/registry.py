@@ -43,6 +43,6 @@ def check_names(names, where: str = "eval.policies") -> list[str]:
     return list(names)
 
 
-def make_policy(name: str, scenario, config: PolicyConfig | None = None) -> Policy:
+def make_policy(name: str, scenario, config: PolicyConfig) -> Policy:
     check_names([name], "policy")
     return POLICIES[name](scenario, config)

@@ -1,0 +1,369 @@
+"""PPO for the rebalancing SMDP (Schulman et al. 2017, the paper's Algorithm 1), CleanRL-style.
+
+The agent (:mod:`sim.ppo.agent`) sees the observation of :class:`sim.env.Encoding` and chooses, for
+every node i, one of itself (keep) or its k nearest neighbours; the env sends floor(dpr * spare_i)
+vehicles there. The reward per decision is the paper's -sum_i p_i - alpha * EVMT (:mod:`sim.objective`).
+One iteration:
+
+1. **Rollout**: ``episodes_per_iteration`` fresh episodes of ``sim.horizon_s``, seeded from the run's
+   seed and the iteration number (:func:`iteration_seed`), played together in compiled code by the
+   policy (:mod:`sim.ppo.rollout`: no Python between decisions), its draws from uniforms of the same
+   seeds, so a run resumed from a checkpoint continues exactly as if it had not stopped.
+   Observations are normalised by their running mean and variance, rewards scaled by the running
+   deviation of the discounted return (the rewards span five orders of magnitude across the paper's
+   alphas). The log-probabilities of the actions taken and the values are then computed by torch,
+   for the whole batch at once.
+2. **Advantages**: generalised advantage estimation with the value of the final observation
+   bootstrapped at the horizon: the episode is *truncated* there, not terminated (the SMDP has no
+   terminal state), see :func:`gae`.
+3. **Update**: ``epochs`` passes of minibatches: the clipped surrogate, a (clipped) value loss, an
+   entropy bonus (its weight ``ent_coef``), Adam, global gradient-norm clipping, optional linear
+   learning-rate annealing.
+4. **Checkpoint** every ``checkpoint_every`` iterations: the greedy policy runs on validation episodes
+   beside MaxWeight on the same passengers (:mod:`sim.ppo.validation`); the policy of the lowest
+   validation cost is the one kept (``policy.pt``).
+
+A run may start from a trained policy (``init``, a warm start): its weights and observation
+normaliser are kept, its optimiser and reward scaling start afresh (the reward's scale changes with
+alpha).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from common.contracts import training as contract
+from common.errors import UserError
+from sim.ppo import checkpoint, validation
+from sim.ppo.agent import RunningMeanStd, make_agent, obs_groups
+from sim.ppo.rollout import Player
+from sim.ppo.settings import EnvSpec, PPOConfig
+
+
+# -------------------------------------------------------------------------- GAE
+def gae(
+    rewards: np.ndarray, values: np.ndarray, next_values: np.ndarray, terminated: np.ndarray, ended: np.ndarray,
+    gamma: float, lam: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Generalised advantage estimates and returns for (T, B) rollouts.
+
+    ``next_values[t]`` is V of the state reached after step t: for a step that
+    ends an episode by truncation it is V(final observation), the bootstrap;
+    ``terminated`` steps bootstrap nothing; ``ended`` (terminated or truncated)
+    stops the advantage from flowing across the episode boundary.
+
+        delta_t = r_t + gamma * (1 - terminated_t) * next_values_t - values_t
+        A_t     = delta_t + gamma * lam * (1 - ended_t) * A_{t+1}
+    """
+    T = rewards.shape[0]
+    adv = np.zeros_like(rewards, dtype=np.float64)
+    last = np.zeros(rewards.shape[1:], np.float64)
+    for t in range(T - 1, -1, -1):
+        delta = rewards[t] + gamma * (1.0 - terminated[t]) * next_values[t] - values[t]
+        last = delta + gamma * lam * (1.0 - ended[t]) * last
+        adv[t] = last
+    return adv, adv + values
+
+
+def iteration_seed(seed: int, iteration: int) -> int:
+    """Seed of the episodes of one training iteration (independent of the test seeds)."""
+    return int(np.random.SeedSequence([seed, 7919, iteration]).generate_state(1)[0])
+
+
+def iteration_episodes(scenario, spec: EnvSpec, seed: int, iteration: int, batch: int) -> list:
+    """The passengers of an iteration's ``batch`` episodes: slot b's are drawn from the b-th child of the
+    iteration's seed (as :class:`sim.env.RebalanceVectorEnv` seeds its slots)."""
+    from sim.arrivals import sample_episode
+
+    slots = np.random.SeedSequence(iteration_seed(seed, iteration)).spawn(batch)
+    return [sample_episode(scenario, spec.horizon_s, s.spawn(1)[0], spec.patience_s) for s in slots]
+
+
+def iteration_uniforms(seed: int, iteration: int, shape: tuple[int, ...]) -> np.ndarray:
+    """The uniforms of an iteration's action draws, from their own seed: nothing to save with a checkpoint."""
+    return np.random.default_rng(np.random.SeedSequence([seed, 104_729, iteration])).random(shape)
+
+
+# ------------------------------------------------------------------- the run
+@dataclass
+class State:
+    """A run's counters and its logged history (every iteration's row), saved with each checkpoint so
+    that a resumed run, or one rerun after it finished, rewrites its whole training log."""
+
+    iteration: int = 0
+    elapsed_s: float = 0.0
+    best_cost: float | None = None
+    best_iteration: int | None = None
+    first_beat_s: float | None = None
+    first_beat_iteration: int | None = None
+    decisions: int = 0
+    history: list[dict] = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+def _log_row(live, row: dict) -> None:
+    for k, v in row.items():
+        live.log_metric(k, v)
+    live.next_step()
+
+
+class Run:
+    """One training run's networks, optimiser, normalisers and state (built by :func:`train`)."""
+
+    def __init__(self, scenario, spec: EnvSpec, config: PPOConfig, seed: int, init: Path | None, baseline_policy):
+        from sim.env import Encoding
+
+        self.scenario, self.spec, self.config, self.seed = scenario, spec, config, seed
+        enc = self.enc = Encoding(scenario, spec.alpha, spec.neighbors, spec.dispatch_ratio, spec.obs_due_intervals,
+                                  spec.rebalance_interval, spec.evmt_unit, spec.queue_weights, spec.abandon_weight,
+                                  horizon_s=spec.horizon_s)
+        self.n, self.choices = enc.n, int(enc.single_action_space.nvec[0])
+        self.T, self.B = spec.horizon_s // spec.rebalance_interval, config.episodes_per_iteration
+        self.player = Player(enc, self.B)
+        self.val_player = Player(enc, config.validation_episodes)
+        init_blob, init_record = checkpoint.load_init(Path(init), scenario) if init is not None else (None, None)
+        self.settings, self.digest = checkpoint.run_settings(scenario, spec, config, seed, init_record)
+
+        torch.manual_seed(seed)
+        self.agent = make_agent(config.architecture, enc, config.hidden, config.layers, config.zone_hidden,
+                                config.zone_embed)
+        # The rollouts (one small batch per decision) run on the CPU copy ``agent``; the gradient steps on
+        # ``learner``, the same network on config.device (itself on the CPU), synced after each update.
+        self.device = torch.device(config.device)
+        self.learner = self.agent if self.device.type == "cpu" else copy.deepcopy(self.agent).to(self.device)
+        # foreach: one kernel per step for all the tensors, the same numbers as the per-tensor loop, and
+        # faster on the CPU, where torch's default is the loop.
+        self.opt = torch.optim.Adam(self.learner.parameters(), lr=config.lr, eps=1e-5, foreach=True)
+        self.gen = torch.Generator().manual_seed(seed)
+        self.obs_rms = RunningMeanStd((enc.obs_dim,), obs_groups(config.architecture, enc)) if config.norm_obs else None
+        self.ret_rms = RunningMeanStd(()) if config.norm_reward else None
+        self.val_arrivals = validation.arrivals(scenario, spec, config.validation_episodes, config.validation_seed)
+        self.baseline = validation.score(scenario, baseline_policy, self.val_arrivals, spec)
+        self.state = State()
+        if init_blob is not None:
+            self._start_from(init, init_blob)
+
+    def _start_from(self, init: Path, blob: dict) -> None:
+        try:
+            self.agent.load_state_dict(blob["agent"])
+        except RuntimeError as exc:
+            raise UserError(f"{init}: its network does not match this run's (hidden {self.config.hidden}, "
+                            f"layers {self.config.layers}, {self.enc.obs_dim} observations, {self.n} x "
+                            f"{self.choices} actions)") from exc
+        self.learner.load_state_dict(blob["agent"])
+        if self.obs_rms is not None and blob["obs_rms"]:
+            self.obs_rms.load(blob["obs_rms"])
+
+    # ---------------------------------------------------------------- files
+    def snapshot(self) -> dict:
+        return {"digest": self.digest, "agent": self.agent.state_dict(), "optimizer": self.opt.state_dict(),
+                "generator": self.gen.get_state(), "obs_rms": self.obs_rms.state() if self.obs_rms else {},
+                "ret_rms": self.ret_rms.state() if self.ret_rms else {}, "state": json.dumps(self.state.as_dict())}
+
+    def resume(self, path: Path, log) -> None:
+        """Continue from the checkpoint at ``path`` if it has this run's settings."""
+        if not path.exists():
+            return
+        ckpt = checkpoint.load(path)
+        if ckpt.get("digest") != self.digest:
+            log(f"{path} has other settings: starting afresh")
+            return
+        self.agent.load_state_dict(ckpt["agent"])
+        self.learner.load_state_dict(ckpt["agent"])
+        self.opt.load_state_dict(ckpt["optimizer"])
+        self.gen.set_state(ckpt["generator"])
+        if self.obs_rms is not None:
+            self.obs_rms.load(ckpt["obs_rms"])
+        if self.ret_rms is not None:
+            self.ret_rms.load(ckpt["ret_rms"])
+        self.state = State(**json.loads(ckpt["state"]))
+        log(f"resuming from {path} at iteration {self.state.iteration}")
+
+    def validate(self) -> dict:
+        """The greedy policy on the validation episodes, played in compiled code."""
+        self.val_player.play(self.val_arrivals, self.agent, self.obs_rms, None, learn=False, greedy=True)
+        sim = self.val_player.sim
+        return validation.score_results(self.scenario, [sim.result(b) for b in range(sim.batch_size)], self.spec)
+
+    # ------------------------------------------------------------ one iteration
+    def rollout(self) -> tuple[dict, dict]:
+        """The iteration's transitions (T x B) and the episodes' statistics."""
+        cfg, T, B, it = self.config, self.T, self.B, self.state.iteration
+        arrivals = iteration_episodes(self.scenario, self.spec, self.seed, it, B)
+        u = iteration_uniforms(self.seed, it, (T, B, self.n))
+        played = self.player.play(arrivals, self.agent, self.obs_rms, u, learn=True)
+        raw = self.enc.reward(played.queue, played.evmt, played.left)  # (T, B), unscaled
+        rew = raw.astype(np.float32)
+        if self.ret_rms is not None:
+            ret = np.zeros(B)
+            for t in range(T):
+                ret = ret * cfg.gamma + raw[t].astype(np.float32)
+                self.ret_rms.update(ret)
+                rew[t] = np.clip(raw[t].astype(np.float32) / math.sqrt(self.ret_rms.var + 1e-8), -10.0, 10.0)
+        sim = self.player.sim
+        results = [sim.result(b) for b in range(B)]
+        ep_info = {"r": raw.sum(axis=0), "avg_wait_min": [r.avg_wait_min for r in results],
+                   "evmt_miles": [r.evmt_miles for r in results], "rebalance_trips": [r.rebalance_trips for r in results]}
+        obs = torch.from_numpy(played.obs.reshape(T * B, -1))
+        act = torch.from_numpy(played.actions.reshape(T * B, self.n))
+        with torch.no_grad():  # the whole batch at once: one pass, not one per decision
+            logp_all = torch.log_softmax(self.agent.logits(obs), dim=-1)
+            logp = logp_all.gather(-1, act.unsqueeze(-1)).squeeze(-1).sum(-1)
+            val = self.agent.value(obs)
+            last_v = self.agent.value(torch.from_numpy(played.final_obs)).numpy()
+        batch = {"obs": played.obs, "act": played.actions, "logp": logp.numpy().reshape(T, B),
+                 "val": val.numpy().reshape(T, B), "rew": rew, "last_v": last_v}
+        return batch, ep_info
+
+    def advantages(self, batch: dict) -> tuple[np.ndarray, np.ndarray]:
+        T, B = self.T, self.B
+        next_values = np.concatenate([batch["val"][1:], batch["last_v"][None]], axis=0)
+        ended = np.zeros((T, B), np.float32)
+        ended[-1] = 1.0  # every episode is truncated at the horizon
+        return gae(batch["rew"], batch["val"], next_values, np.zeros((T, B)), ended, self.config.gamma,
+                   self.config.gae_lambda)
+
+    def update(self, batch: dict, adv: np.ndarray, returns: np.ndarray) -> dict:
+        """The clipped-surrogate epochs; the mean of each loss statistic."""
+        cfg, T, B, device, learner = self.config, self.T, self.B, self.device, self.learner
+        b_obs = torch.from_numpy(batch["obs"].reshape(T * B, -1)).to(device)
+        b_act = torch.from_numpy(batch["act"].reshape(T * B, self.n)).to(device)
+        b_logp = torch.from_numpy(batch["logp"].reshape(-1)).to(device)
+        b_adv = torch.from_numpy(adv.reshape(-1).astype(np.float32)).to(device)
+        b_ret = torch.from_numpy(returns.reshape(-1).astype(np.float32)).to(device)
+        b_val = torch.from_numpy(batch["val"].reshape(-1)).to(device)
+        stats: dict[str, list[float]] = {"policy_loss": [], "value_loss": [], "entropy": [], "approx_kl": [],
+                                         "clipfrac": []}
+        for _ in range(cfg.epochs):
+            perm = torch.randperm(T * B, generator=self.gen)
+            for lo in range(0, T * B, cfg.minibatch):
+                mb = perm[lo : lo + cfg.minibatch].to(device)
+                _, new_logp, entropy, new_v = learner.act(b_obs[mb], b_act[mb], entropy_grad=cfg.ent_coef != 0)
+                log_ratio = new_logp - b_logp[mb]
+                ratio = log_ratio.exp()
+                mb_adv = b_adv[mb]
+                mb_adv = (mb_adv - mb_adv.mean()) / (mb_adv.std() + 1e-8)
+                pg_loss = torch.max(-mb_adv * ratio, -mb_adv * ratio.clamp(1 - cfg.clip_coef, 1 + cfg.clip_coef)).mean()
+                if cfg.clip_value:
+                    v_clipped = b_val[mb] + (new_v - b_val[mb]).clamp(-cfg.clip_coef, cfg.clip_coef)
+                    v_loss = 0.5 * torch.max((new_v - b_ret[mb]) ** 2, (v_clipped - b_ret[mb]) ** 2).mean()
+                else:
+                    v_loss = 0.5 * ((new_v - b_ret[mb]) ** 2).mean()
+                ent = entropy.mean()
+                loss = pg_loss - cfg.ent_coef * ent + cfg.vf_coef * v_loss
+                self.opt.zero_grad()
+                loss.backward()
+                nn.utils.clip_grad_norm_(learner.parameters(), cfg.max_grad_norm)
+                self.opt.step()
+                with torch.no_grad():
+                    stats["approx_kl"].append(float(((ratio - 1) - log_ratio).mean()))
+                    stats["clipfrac"].append(float(((ratio - 1.0).abs() > cfg.clip_coef).float().mean()))
+                stats["policy_loss"].append(pg_loss.item())
+                stats["value_loss"].append(v_loss.item())
+                stats["entropy"].append(ent.item())
+        if learner is not self.agent:
+            self.agent.load_state_dict(learner.state_dict())  # the next rollouts act with the updated weights
+        return {k: float(np.mean(v)) for k, v in stats.items()}
+
+    def iterate(self) -> dict:
+        """One iteration (rollout, advantages, update); its logged row."""
+        if self.config.anneal_lr:
+            for g in self.opt.param_groups:
+                g["lr"] = self.config.lr * (1.0 - self.state.iteration / self.config.iterations)
+        t0 = time.perf_counter()
+        batch, ep_info = self.rollout()
+        adv, returns = self.advantages(batch)
+        row = self.update(batch, adv, returns)
+        wall = time.perf_counter() - t0
+        self.state.iteration += 1
+        self.state.elapsed_s += wall
+        self.state.decisions += self.T * self.B
+        row.update({
+            "episode_reward": float(np.mean(ep_info["r"])),
+            "avg_wait_min": float(np.mean(ep_info["avg_wait_min"])),
+            "evmt_miles": float(np.mean(ep_info["evmt_miles"])),
+            "rebalance_trips": float(np.mean(ep_info["rebalance_trips"])),
+            "decisions_per_s": self.T * self.B / wall,
+            "elapsed_s": self.state.elapsed_s,
+        })
+        self.state.history.append(row)  # before the checkpoint saves it (with the validation added)
+        return row
+
+    def checkpoint_due(self) -> bool:
+        it = self.state.iteration
+        return it % self.config.checkpoint_every == 0 or it == self.config.iterations
+
+    def keep_if_best(self, row: dict, files: contract.RunFiles) -> None:
+        """Validate; keep the policy if its cost is the lowest yet; save the resumable checkpoint."""
+        st = self.state
+        val = self.validate()
+        beats = validation.beats(val, self.baseline)
+        row.update({"val_avg_wait_min": val["avg_wait_min"], "val_evmt_miles": val["evmt_miles"],
+                    "val_cost": val["cost"], "val_beats_maxweight": float(beats)})
+        if beats and st.first_beat_s is None:
+            st.first_beat_s, st.first_beat_iteration = st.elapsed_s, st.iteration
+        if st.best_cost is None or val["cost"] < st.best_cost:
+            st.best_cost, st.best_iteration = val["cost"], st.iteration
+            checkpoint.save(files.policy, checkpoint.policy_blob(self.digest, self.settings, self.agent, self.obs_rms,
+                                                                 st.iteration, val))
+        checkpoint.save(files.checkpoint, self.snapshot())
+
+
+def train(
+    scenario, spec: EnvSpec, config: PPOConfig, out_dir: Path, seed: int, *, baseline_policy,
+    init: Path | None = None, live=None, log=print, stop_after: int | None = None,
+) -> dict:
+    """Train one policy into ``out_dir`` (:mod:`common.contracts.training`); resume from its
+    ``checkpoint.pt`` when its settings match.
+
+    ``baseline_policy``: what validation compares against (MaxWeight). ``init``: a trained
+    ``policy.pt`` to start from (module docstring). Writes ``policy.pt``, ``checkpoint.pt`` and, when
+    the run is complete, ``summary.json`` (with wall times: the one output that differs between
+    identical runs). ``stop_after`` ends the call after that many iterations (tests use it to
+    simulate a kill). Returns the summary.
+    """
+    torch.set_num_threads(1)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    files = contract.RunFiles(out_dir)
+    run = Run(scenario, spec, config, seed, init, baseline_policy)
+    run.resume(files.checkpoint, log)
+    if live is not None:
+        for row in run.state.history:  # iterations after the checkpoint are redone, and logged then
+            _log_row(live, row)
+    ran = 0
+    while run.state.iteration < config.iterations and (stop_after is None or ran < stop_after):
+        row = run.iterate()
+        if run.checkpoint_due():
+            run.keep_if_best(row, files)
+        if live is not None:
+            _log_row(live, row)
+        log(progress_line(scenario.fleet, run.state.iteration, config.iterations, row, run.baseline))
+        ran += 1
+    finished = run.state.iteration >= config.iterations
+    state = run.state.as_dict()
+    summary = {"state": {k: state[k] for k in contract.STATE_KEYS}, "baseline": run.baseline, "digest": run.digest,
+               "finished": finished}
+    if finished:
+        contract.write_summary(files.summary, state, run.baseline, run.digest, True)
+    return summary
+
+
+def progress_line(fleet: int, iteration: int, iterations: int, row: dict, baseline: dict) -> str:
+    line = (f"[{fleet}] it {iteration:>4}/{iterations} reward {row['episode_reward']:11.1f} wait "
+            f"{row['avg_wait_min']:7.3f} min EVMT {row['evmt_miles']:8.1f} mi  {row['decisions_per_s']:6.0f} dec/s")
+    if "val_cost" in row:
+        line += (f"  val wait {row['val_avg_wait_min']:.3f} EVMT {row['val_evmt_miles']:.0f}"
+                 f" (MaxWeight {baseline['avg_wait_min']:.3f}, {baseline['evmt_miles']:.0f})")
+    return line

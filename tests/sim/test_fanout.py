@@ -1,0 +1,162 @@
+"""The Ray fan-out (sim/fanout.py): same results as in one process, errors as themselves, and a
+training task whose worker is killed is retried and ends with the weights of an unbroken run."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from common.errors import UserError
+from sim import fanout
+from sim.ppo.checkpoint import load as load_checkpoint
+from sim.scenario import write_model_dir
+from tests import params as P
+from tests.fanout_tasks import fail_on_three, square_plus
+from tests.helpers import REPO
+from tests.scenarios import random_scenario
+
+pytestmark = pytest.mark.slow
+
+
+def test_no_ray_for_one_worker_or_one_task():
+    code = ("import sys; from sim import fanout; from tests.fanout_tasks import square_plus\n"
+            "assert [r for r, _ in fanout.run(square_plus, [1, 2, 3], workers=1, shared=1)] == [2, 5, 10]\n"
+            "assert [r for r, _ in fanout.run(square_plus, [4], workers=8, shared=0)] == [16]\n"
+            "with fanout.session(workers=1):\n    pass\n"
+            "assert 'ray' not in sys.modules, 'Ray was imported'\n")
+    env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
+    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True, text=True, check=False)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+
+
+def test_ray_tasks_give_the_in_process_results_in_order_and_raise_the_tasks_own_error():
+    items = list(range(6))
+    local = fanout.run(square_plus, items, workers=1, shared=7)
+    with fanout.session(workers=2):
+        remote = fanout.run(square_plus, items, workers=2, shared=7)
+        assert [r for r, _ in remote] == [r for r, _ in local] == [i * i + 7 for i in items]
+        assert {pid for _, pid in remote} != {os.getpid()}  # they did run in Ray's workers
+        with pytest.raises(UserError, match="item 3 is not allowed"):
+            fanout.run(fail_on_three, [1, 2, 3, 4], workers=2)
+
+
+def test_ray_leaves_print_alone_so_a_stages_functions_still_pickle():
+    """Ray's driver relays a worker's output through tqdm_ray, which by default replaces
+    builtins.print; a function of the stage's ``__main__`` (pickled by value) whose default
+    argument is the original print then fails to pickle for the next task ("not the same object as
+    builtins.print": a flaky `dvc exp run` in CI). The test calls what Ray's log thread calls,
+    so the race is taken out: the fan-out must keep print as it is."""
+    code = ("import builtins\n"
+            "from sim import fanout\n"
+            "def task(item, shared, log=print):\n"
+            "    log('worker', item, flush=True)\n"
+            "    return item\n"
+            "with fanout.session(workers=2):\n"
+            "    original = builtins.print\n"
+            "    from ray.experimental import tqdm_ray\n"
+            "    tqdm_ray.instance()\n"
+            "    assert builtins.print is original, 'Ray replaced builtins.print'\n"
+            "    assert fanout.run(task, [1, 2], workers=2) == [1, 2]\n")
+    env = {k: v for k, v in os.environ.items() if k not in ("RAY_ADDRESS", "RAY_TQDM_PATCH_PRINT")}
+    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True, text=True,
+                          check=False, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+
+
+def _parent(pid: int) -> int:
+    """The parent of ``pid`` from /proc (0 when it has gone)."""
+    try:
+        stat = (Path("/proc") / str(pid) / "stat").read_text()
+    except OSError:
+        return 0
+    return int(stat.rsplit(")", 1)[1].split()[1])  # the field after the state; the name may hold ")"
+
+
+def _descends_from(pid: int, root: int) -> bool:
+    while pid > 1:
+        if pid == root:
+            return True
+        pid = _parent(pid)
+    return False
+
+
+def _ray_task_pids(root: int) -> list[int]:
+    """Processes under ``root`` that are running a fan-out task now (Ray titles a busy worker
+    ray::<function>). Only the stage's own: the local Ray it started runs below it, and another run
+    on the same machine (a ``dvc repro`` beside the tests) must not lose its workers."""
+    pids = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                cmd = (d / "cmdline").read_bytes()
+            except OSError:
+                continue
+            if cmd.startswith(b"ray::fanout_task") and _descends_from(int(d.name), root):
+                pids.append(int(d.name))
+    return pids
+
+
+def test_a_killed_worker_is_retried_and_training_ends_as_if_unbroken(tmp_path):
+    scenario = random_scenario(11, n=4, rate=0.3, max_tt=300).with_fleet(60)
+    model = write_model_dir(scenario, tmp_path / "model")
+    changes = {"eval.fleets": [60], "sim.horizon_s": 1000, "sim.neighbors": 2, "sim.obs_due_intervals": 2,
+               "sim.dispatch_ratio": 0.5, "ppo.profile": "smoke", "ppo.profiles.smoke.iterations": 60,
+               "ppo.profiles.smoke.seeds": 2}
+
+    def cmd(out: Path, workers: int) -> list[str]:
+        p = P.write(tmp_path / f"params_{workers}.yaml", changes, ray__workers=workers)
+        return [sys.executable, "-m", "sim.train", "--params", str(p), "--model-dir", str(model),
+                "--out", str(out), "--live-dir", str(tmp_path / f"live_{out.name}")]
+
+    env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"} | {"PYTHONPATH": str(REPO)}
+    killed = tmp_path / "killed"
+    ckpt = killed / "fleet_60" / "seed_1" / "checkpoint.pt"
+    proc = subprocess.Popen(cmd(killed, 2), cwd=REPO, env=env, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 180
+    while not ckpt.exists() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    assert ckpt.exists(), "no checkpoint before the deadline"
+    victims = _ray_task_pids(proc.pid)
+    assert victims, "no busy Ray worker found"
+    for pid in victims:
+        os.kill(pid, signal.SIGKILL)
+    done_at_kill = json.loads(load_checkpoint(ckpt)["state"])["iteration"]
+    assert done_at_kill < 60, "training finished before its worker could be killed"
+    _, err = proc.communicate(timeout=600)
+    assert proc.returncode == 0, err[-3000:]
+    assert "resuming from" in err  # the retried task went on from its checkpoint
+    # The same jobs without Ray, in one process and unbroken: the same weights, bit for bit.
+    clean = subprocess.run(cmd(tmp_path / "clean", 1), cwd=REPO, env=env, capture_output=True, text=True, check=False)
+    assert clean.returncode == 0, clean.stderr[-2000:]
+    for seed in (0, 1):
+        a = load_checkpoint(killed / "fleet_60" / f"seed_{seed}" / "checkpoint.pt")["agent"]
+        b = load_checkpoint(tmp_path / "clean" / "fleet_60" / f"seed_{seed}" / "checkpoint.pt")["agent"]
+        assert all(torch.equal(a[k], b[k]) for k in a), seed
+        pa = load_checkpoint(killed / "fleet_60" / f"seed_{seed}" / "policy.pt")["agent"]
+        pb = load_checkpoint(tmp_path / "clean" / "fleet_60" / f"seed_{seed}" / "policy.pt")["agent"]
+        assert all(torch.equal(pa[k], pb[k]) for k in pa), seed
+    live = tmp_path / "live_killed" / "fleet_60" / "seed_1" / "plots" / "metrics" / "policy_loss.tsv"
+    assert [int(line.split("\t")[0]) for line in live.read_text().strip().splitlines()[1:]] == list(range(60))
+
+
+def test_the_evaluation_writes_the_same_bytes_however_its_tasks_are_spread(tmp_path):
+    from sim import evaluate
+
+    model = write_model_dir(random_scenario(5, n=5, rate=0.4, max_tt=300), tmp_path / "model")
+    changes = {"sim.horizon_s": 2000, "sim.neighbors": 3, "sim.dispatch_ratio": 0.5, "eval.episodes": 3,
+               "eval.fleets": [90, 60], "eval.policies": ["MaxWeight", "BackPressure", "Proportional", "None"]}
+    outs = {}
+    for workers in (1, 2):
+        params = P.write(tmp_path / f"params_{workers}.yaml", changes, ray__workers=workers)
+        outs[workers] = tmp_path / f"out_{workers}"
+        evaluate.main(["--params", str(params), "--model-dir", str(model), "--out", str(outs[workers])])
+    for name in ("metrics.json", "episodes.csv", "sample_paths.npz", "summary.json"):
+        assert (outs[1] / name).read_bytes() == (outs[2] / name).read_bytes(), name
