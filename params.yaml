@@ -88,7 +88,7 @@ eval:
 
 ppo:                               # PPO (sim/ppo); `python -m config --resolved` prints every training job's settings
   profile: null                    # null: the values below | paper | smoke: the set of ppo.profiles that replaces the keys it lists
-  iterations: {"1000": 700, "600": 300, default: 800}  # per train-stage policy: one number, or one per number of vehicles (keys quoted)
+  iterations: 800                  # per train-stage policy: one number, or one per number of vehicles ({"600": 400, default: 800})
   episodes_per_iteration: 8        # whole episodes of sim.horizon_s per iteration
   epochs: 2                        # passes over each iteration's transitions
   minibatch: 256                   # transitions per gradient step
@@ -101,7 +101,7 @@ ppo:                               # PPO (sim/ppo); `python -m config --resolved
   ent_coef: 0.0                    # the paper names no entropy bonus
   vf_coef: 0.5                     # weight of the value loss, >= 0
   max_grad_norm: 0.5               # global gradient-norm clip, > 0
-  architecture: mlp                # mlp (the paper's perceptrons of the whole observation) | shared (one network for every zone)
+  architecture: shared             # shared (one network for every zone) | mlp (the paper's perceptrons of the whole observation)
   hidden: 256                      # units per hidden layer: the paper's 2 x 256 tanh
   layers: 2                        # hidden layers of each network, 1 to 8
   zone_hidden: 32                  # shared: units of each zone's encoder
@@ -111,7 +111,7 @@ ppo:                               # PPO (sim/ppo); `python -m config --resolved
   checkpoint_every: 10             # iterations between checkpoints and validations against MaxWeight
   validation_episodes: 4           # episodes per validation, 1 to 1000
   validation_seed: 10000           # validation passengers: seeds far from the test episodes' 0..N-1
-  seeds: 2                         # training seeds per fleet (seed, seed + 1, ...)
+  seeds: 3                         # training seeds per fleet (seed, seed + 1, ...)
   device: auto                     # gradient steps on cuda when PyTorch sees a GPU, else cpu
   sweep:                           # the paper's trade-off: one PPO policy per alpha at one fleet size
     alphas: [0.01, 0.1, 1, 10, 100, 1000]  # distinct, >= 0 (the paper's Table 1's)

@@ -8,10 +8,14 @@ is and where), the same for both architectures, so that one compiled function se
 forward pass is the torch network's function in float32 (its rounding may differ from torch's in the
 last bits: acting and learning never need the same bits, and acting is always done here).
 
-Layout: ``[arch, D, n, C, L, H, E, F, X, S, offset_0, offset_1, ...]``: the architecture (0 mlp,
+Layout: ``[arch, D, n, C, L, H, E, F, X, S, A, offset_0, offset_1, ...]``: the architecture (0 mlp,
 1 shared), the observation size D, zones n, choices C = k + 1, hidden layers L (mlp), hidden units H,
 embedding E (shared), per-zone blocks F and extra values X (shared), fixed zone features S (shared),
-then each weight's offset in the vector (weights as (in, out) matrices, biases after them).
+the activation A (0 tanh, 1 relu), then each weight's offset in the vector (the mlp's weights as torch keeps them, (out, in), for products
+W x^T with the batch as columns, the faster form for a few episodes; the shared network's as (in, out),
+for its rows of zones; each weight's bias after it). The
+shared network's value (its readout of the same embeddings) comes with its logits; the mlp's value
+is a network of its own, which only the learner runs.
 """
 
 from __future__ import annotations
@@ -22,7 +26,8 @@ import torch
 from sim.jit import numba
 
 MLP, SHARED = 0, 1
-_HEADER = 10  # layout entries before the offsets
+TANH, RELU = 0, 1
+_HEADER = 11  # layout entries before the offsets
 
 
 def pack(agent) -> tuple[np.ndarray, np.ndarray]:
@@ -32,17 +37,19 @@ def pack(agent) -> tuple[np.ndarray, np.ndarray]:
     with torch.no_grad():
         if isinstance(agent, Agent):
             linears = [m for m in agent.actor if isinstance(m, torch.nn.Linear)]
-            parts = [t for lin in linears for t in (lin.weight.T, lin.bias)]
+            parts = [t for lin in linears for t in (lin.weight, lin.bias)]  # (out, in): y^T = W x^T
             D, H = linears[0].in_features, linears[0].out_features
-            header = [MLP, D, agent.n_nodes, agent.n_choices, len(linears) - 1, H, 0, 0, 0, 0]
+            header = [MLP, D, agent.n_nodes, agent.n_choices, len(linears) - 1, H, 0, 0, 0, 0, TANH]
         elif isinstance(agent, SharedAgent):
-            parts = [agent.enc1.weight.T, agent.enc1.bias, agent.enc2.weight.T, agent.enc2.bias,
-                     agent.query.weight.T, agent.key.weight.T, agent.keep.weight[0], agent.keep.bias,
-                     agent.reach.weight[0], agent.reach.bias]
-            H, E = agent.enc2.out_features, agent.query.out_features
+            E = agent.embed
+            wq, wk = agent.pair.weight[:E], agent.pair.weight[E:]
+            ws, bs = agent.scalar.weight, agent.scalar.bias
+            parts = [agent.enc1.weight.T, agent.enc1.bias, agent.enc2.weight.T, agent.enc2.bias, wq.T, wk.T,
+                     ws[0], bs[:1], ws[1], bs[1:2], ws[2], bs[2:]]
+            H = agent.enc2.out_features
             D = agent.n_nodes * agent.blocks + agent.extra
             header = [SHARED, D, agent.n_nodes, agent.n_choices, 2, H, E, agent.blocks, agent.extra,
-                      agent.static.shape[1]]
+                      agent.static.shape[1], {"tanh": TANH, "relu": RELU}[agent.activation]]
         else:
             raise TypeError(f"no compiled actor for {type(agent).__name__}")
         flat = [np.ascontiguousarray(p.detach().cpu().numpy(), dtype=np.float32).ravel() for p in parts]
@@ -65,15 +72,55 @@ def _matrix(params, offset, rows, cols):
     return params[offset : offset + rows * cols].reshape(rows, cols)
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _tanh(v):
+    """tanh as 1 - 2 / (exp(2 v) + 1), one exp; |v| capped at 9, where tanh is 1 to float32 precision, so that
+    the exp never underflows into denormal numbers (slow on x86)."""
+    v = min(max(v, np.float32(-9.0)), np.float32(9.0))
+    return np.float32(1.0) - np.float32(2.0) / (np.exp(np.float32(2.0) * v) + np.float32(1.0))
+
+
+@numba.njit(cache=True, nogil=True, fastmath={"contract"})
+def _tanh_rows(y, b):
+    """tanh(y + b), row by row."""
+    for r in range(y.shape[0]):
+        for c in range(y.shape[1]):
+            y[r, c] = _tanh(y[r, c] + b[c])
+
+
+@numba.njit(cache=True, nogil=True)
+def _activate(y, b, relu):
+    if relu:
+        for r in range(y.shape[0]):
+            for c in range(y.shape[1]):
+                y[r, c] = max(y[r, c] + b[c], np.float32(0.0))
+    else:
+        _tanh_rows(y, b)
+
+
 @numba.njit(cache=True, nogil=True)
 def _dense(x, params, w_off, b_off, out_dim, act):
     """x @ W + b (W (in, out) at ``w_off``, b at ``b_off``), through tanh when ``act``."""
     y = np.dot(x, _matrix(params, w_off, x.shape[1], out_dim))
     b = params[b_off : b_off + out_dim]
-    for r in range(y.shape[0]):
-        for c in range(out_dim):
-            v = y[r, c] + b[c]
-            y[r, c] = np.tanh(v) if act else v
+    if act:
+        _tanh_rows(y, b)
+    else:
+        for r in range(y.shape[0]):
+            for c in range(out_dim):
+                y[r, c] += b[c]
+    return y
+
+
+@numba.njit(cache=True, nogil=True, fastmath={"contract"})
+def _dense_t(xt, params, w_off, b_off, out_dim, act):
+    """W x^T + b for activations held as columns (``xt`` (in, B)), through tanh when ``act``: (out, B)."""
+    y = np.dot(_matrix(params, w_off, out_dim, xt.shape[0]), xt)
+    for r in range(out_dim):
+        b = params[b_off + r]
+        for c in range(y.shape[1]):
+            v = y[r, c] + b
+            y[r, c] = _tanh(v) if act else v
     return y
 
 
@@ -81,18 +128,19 @@ def _dense(x, params, w_off, b_off, out_dim, act):
 def _mlp_logits(o, params, layout, out):
     B = o.shape[0]
     n, C, L, H = layout[2], layout[3], layout[4], layout[5]
-    x = o
+    x = np.ascontiguousarray(o.T)
     for layer in range(L):
-        x = _dense(x, params, layout[_HEADER + 2 * layer], layout[_HEADER + 2 * layer + 1], H, True)
-    y = _dense(x, params, layout[_HEADER + 2 * L], layout[_HEADER + 2 * L + 1], n * C, False)
+        x = _dense_t(x, params, layout[_HEADER + 2 * layer], layout[_HEADER + 2 * layer + 1], H, True)
+    y = _dense_t(x, params, layout[_HEADER + 2 * L], layout[_HEADER + 2 * L + 1], n * C, False)
     for b in range(B):
         for i in range(n):
             for c in range(C):
-                out[b, i, c] = y[b, i * C + c]
+                out[b, i, c] = y[i * C + c, b]
 
 
-@numba.njit(cache=True, nogil=True)
-def _shared_logits(o, params, layout, nbr, dnorm, static, out):
+# Reassociation lets the dot products of the heads vectorise (the same on every run: compiled once).
+@numba.njit(cache=True, nogil=True, fastmath={"contract", "reassoc", "nsz"})
+def _shared_logits(o, params, layout, nbr, dnorm, static, out, value):
     B = o.shape[0]
     n, C, H, E, F, X, S = layout[2], layout[3], layout[5], layout[6], layout[7], layout[8], layout[9]
     k = C - 1
@@ -119,19 +167,28 @@ def _shared_logits(o, params, layout, nbr, dnorm, static, out):
                 z[r, 3 * F + q] = static[i, q]
             for q in range(X):
                 z[r, 3 * F + S + q] = o[b, F * n + q]
-    h = _dense(_dense(z, params, off[0], off[1], H, True), params, off[2], off[3], H, True)
+    relu = layout[10] == RELU
+    h = np.dot(z, _matrix(params, off[0], inputs, H))
+    _activate(h, params[off[1] : off[1] + H], relu)
+    h = np.dot(h, _matrix(params, off[2], H, H))
+    _activate(h, params[off[3] : off[3] + H], relu)
     query = np.dot(h, _matrix(params, off[4], H, E))
     key = np.dot(h, _matrix(params, off[5], H, E))
     w_keep, b_keep = params[off[6] : off[6] + H], params[off[7]]
     w_reach, b_reach = params[off[8] : off[8] + H], params[off[9]]
+    w_val, b_val = params[off[10] : off[10] + H], params[off[11]]
     for b in range(B):
+        v = np.float32(0.0)
         for i in range(n):
             r = b * n + i
             keep = b_keep
             reach = b_reach
+            zone_v = b_val
             for u in range(H):
                 keep += h[r, u] * w_keep[u]
                 reach += h[r, u] * w_reach[u]
+                zone_v += h[r, u] * w_val[u]
+            v += zone_v
             out[b, i, 0] = keep
             for c in range(k):
                 rj = b * n + nbr[i, c]
@@ -139,23 +196,33 @@ def _shared_logits(o, params, layout, nbr, dnorm, static, out):
                 for e in range(E):
                     s += query[r, e] * key[rj, e]
                 out[b, i, c + 1] = s + reach * dnorm[i, c]
+        value[b] = v
 
 
 @numba.njit(cache=True, nogil=True)
-def logits(o, params, layout, nbr, dnorm, static, out):
-    """The policy's logits (B, n, C) of normalised observations ``o`` (B, D) float32, into ``out``."""
+def forward(o, params, layout, nbr, dnorm, static, out, value):
+    """The policy's logits (B, n, C) of normalised observations ``o`` (B, D) float32, into ``out``; and, for
+    the shared network, its value (B,) into ``value`` (the mlp leaves it as it is)."""
     if layout[0] == MLP:
         _mlp_logits(o, params, layout, out)
     else:
-        _shared_logits(o, params, layout, nbr, dnorm, static, out)
+        _shared_logits(o, params, layout, nbr, dnorm, static, out, value)
+
+
+def has_value(layout: np.ndarray) -> bool:
+    """Whether :func:`forward` gives the value too (the shared network)."""
+    return int(layout[0]) == SHARED
 
 
 @numba.njit(cache=True, nogil=True)
-def choose(lg, u, greedy, act):
+def choose(lg, u, greedy, act, logp):
     """Each head's action: its most likely choice (``greedy``, the first on ties), else the inverse-CDF draw
-    of uniform ``u[b, i]`` from its softmax."""
+    of uniform ``u[b, i]`` from its softmax; ``logp[b]`` the log-probability of episode b's joint action
+    (the sum over its heads)."""
     B, n, C = lg.shape
+    w = np.empty(C)
     for b in range(B):
+        lp = 0.0
         for i in range(n):
             best = 0
             top = lg[b, i, 0]
@@ -163,18 +230,20 @@ def choose(lg, u, greedy, act):
                 if lg[b, i, c] > top:
                     top = lg[b, i, c]
                     best = c
-            if greedy:
-                act[b, i] = best
-                continue
             total = 0.0
             for c in range(C):
-                total += np.exp(np.float64(lg[b, i, c]) - top)
-            target = u[b, i] * total
-            acc = 0.0
-            pick = C - 1
-            for c in range(C):
-                acc += np.exp(np.float64(lg[b, i, c]) - top)
-                if acc > target:
-                    pick = c
-                    break
+                w[c] = np.exp(np.float64(lg[b, i, c]) - top)
+                total += w[c]
+            pick = best
+            if not greedy:
+                target = u[b, i] * total
+                acc = 0.0
+                pick = C - 1
+                for c in range(C):
+                    acc += w[c]
+                    if acc > target:
+                        pick = c
+                        break
             act[b, i] = pick
+            lp += np.float64(lg[b, i, pick]) - top - np.log(total)
+        logp[b] = lp

@@ -14,8 +14,10 @@ network:
   (the arrival rates out of and into it, relative to the mean zone); an encoder of two tanh layers
   gives its embedding h_i. The score of sending to neighbour j is q_i . k_j + (w . h_i) d_ij / d_mean
   (q, k linear in h: who needs, who has, and how far), of keeping a . h_i + c. The value is the sum
-  over zones of a head of a second such encoder: the reward is a sum over zones too. Its size does
-  not depend on n, and its cost per decision grows with n k, not with n^2 x hidden.
+  over zones of a linear readout of the same embeddings (the reward is a sum over zones too): one
+  trunk for policy and value, as CleanRL's PPO for Atari. Its size does not depend on n, and its cost
+  per decision grows with n k, not with n^2 x hidden. Each block of its observation is normalised
+  over all zones together (:func:`obs_groups`), so that one zone's count means what another's does.
 
 Observations are normalised by a running mean and variance whose state is saved with the weights
 (:mod:`sim.ppo.checkpoint`).
@@ -81,8 +83,8 @@ def normalize_obs(obs: np.ndarray, rms: RunningMeanStd | None) -> np.ndarray:
 
 # ------------------------------------------------------------------------ agent
 class _Tanh(torch.autograd.Function):
-    """tanh computed as 2 sigmoid(2x) - 1, the same function, in a third of torch's tanh time on the CPU;
-    its gradient 1 - tanh^2 from the saved output."""
+    """tanh computed as 2 sigmoid(2x) - 1, the same function, in less than half of torch's tanh time on the
+    CPU; its gradient (1 - tanh^2) by torch's own fused kernel, from the saved output."""
 
     @staticmethod
     def forward(ctx, x):
@@ -93,7 +95,7 @@ class _Tanh(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad):
         (y,) = ctx.saved_tensors
-        return grad * (1.0 - y * y)
+        return torch.ops.aten.tanh_backward(grad, y)
 
 
 def tanh(x: torch.Tensor) -> torch.Tensor:
@@ -122,43 +124,33 @@ class _Heads(nn.Module):
     n_nodes: int
     n_choices: int
 
-    def logits(self, obs: torch.Tensor) -> torch.Tensor:
+    def prepare(self, obs: torch.Tensor) -> torch.Tensor:
+        """What :meth:`heads` takes: the observations themselves, or inputs computed from them once."""
+        return obs
+
+    def heads(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(logits (B, n, C), value (B,)) of prepared inputs ``x``."""
         raise NotImplementedError
+
+    def logits(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.heads(self.prepare(obs))[0]
 
     def value(self, obs: torch.Tensor) -> torch.Tensor:
-        raise NotImplementedError
+        return self.heads(self.prepare(obs))[1]
 
-    def logits_and_value(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return self.logits(obs), self.value(obs)
-
-    def act(self, obs: torch.Tensor, action: torch.Tensor | None = None, generator: torch.Generator | None = None,
-            entropy_grad: bool = True):
-        """(action, log-prob, entropy, value); samples when ``action`` is None.
+    def evaluate(self, x: torch.Tensor, action: torch.Tensor, entropy_grad: bool = True):
+        """(log-prob of ``action``, entropy, value) at prepared inputs ``x`` (the update's minibatch).
 
         ``entropy_grad=False`` detaches the entropy: it is still reported, but the backward pass
         skips it (the update's loss weighs it by ``ent_coef``, 0 by default, so the gradient is the same).
+        Actions are drawn by the compiled actor (:mod:`sim.ppo.actor`), not here.
         """
-        lg, value = self.logits_and_value(obs)
+        lg, value = self.heads(x)
         logp_all = torch.log_softmax(lg, dim=-1)
-        if action is None:
-            action = self._sample(logp_all, generator)
         logp = logp_all.gather(-1, action.unsqueeze(-1)).squeeze(-1).sum(-1)
         p = logp_all if entropy_grad else logp_all.detach()
         entropy = -(p.exp() * p).sum(-1).sum(-1)
-        return action, logp, entropy, value
-
-    def sample(self, obs: torch.Tensor, generator: torch.Generator | None = None):
-        """(action, log-prob, value) of a sampled action: :meth:`act` without the entropy, which a
-        rollout step does not use (the same random draws and values, slightly less time per decision)."""
-        logp_all = torch.log_softmax(self.logits(obs), dim=-1)
-        action = self._sample(logp_all, generator)
-        return action, logp_all.gather(-1, action.unsqueeze(-1)).squeeze(-1).sum(-1), self.value(obs)
-
-    def _sample(self, logp_all: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
-        # Inverse-CDF sampling with the run's own generator (torch.multinomial draws differently).
-        u = torch.rand(logp_all.shape[:-1], generator=generator)
-        cdf = logp_all.exp().cumsum(-1)
-        return torch.searchsorted(cdf, u.unsqueeze(-1)).squeeze(-1).clamp_(max=self.n_choices - 1)
+        return logp, entropy, value
 
     def greedy(self, obs: torch.Tensor) -> torch.Tensor:
         return self.logits(obs).argmax(-1)
@@ -172,6 +164,9 @@ class Agent(_Heads):
         self.n_nodes, self.n_choices = n_nodes, n_choices
         self.actor = _mlp([obs_dim] + [hidden] * layers + [n_nodes * n_choices], out_scale=0.01)
         self.critic = _mlp([obs_dim] + [hidden] * layers + [1], out_scale=1.0)
+
+    def heads(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.logits(obs), self.value(obs)
 
     def logits(self, obs: torch.Tensor) -> torch.Tensor:
         return self.actor(obs).view(-1, self.n_nodes, self.n_choices)
@@ -200,8 +195,10 @@ class SharedAgent(_Heads):
     day with time bins), given to every zone."""
 
     def __init__(self, ctx: dict[str, np.ndarray], blocks: int, extra: int = 0, hidden: int = 32, embed: int = 16,
-                 trunk: bool = False):
+                 activation: str = "relu"):
         super().__init__()
+        self.activation = activation
+        self.act = {"tanh": tanh, "relu": torch.relu}[activation]
         nbr = torch.as_tensor(ctx["nbr"], dtype=torch.long)
         self.n_nodes, k = nbr.shape
         self.n_choices = k + 1
@@ -215,21 +212,18 @@ class SharedAgent(_Heads):
         self.register_buffer("static", torch.as_tensor(ctx["static"], dtype=torch.float32), persistent=False)
         inputs = 3 * blocks + self.static.shape[1] + extra
         self.enc1, self.enc2 = nn.Linear(inputs, hidden), nn.Linear(hidden, hidden)
-        self.query, self.key = nn.Linear(hidden, embed, bias=False), nn.Linear(hidden, embed, bias=False)
-        self.keep, self.reach = nn.Linear(hidden, 1), nn.Linear(hidden, 1)
-        self.trunk = trunk
-        if not trunk:
-            self.val1, self.val2 = nn.Linear(inputs, hidden), nn.Linear(hidden, hidden)
-        self.val_out = nn.Linear(hidden, 1)
+        self.embed = embed
+        # one product each for the pair's two halves and the three scalar heads (keep, reach, value)
+        self.pair = nn.Linear(hidden, 2 * embed, bias=False)  # [query | key]
+        self.scalar = nn.Linear(hidden, 3)  # [keep | reach | value]
         with torch.no_grad():  # a near-uniform first policy, as the mlp's scaled output layer
-            for layer in (self.query, self.key):
-                layer.weight.mul_(0.1)
-            for layer in (self.keep, self.reach):
-                layer.weight.mul_(0.01)
-                layer.bias.zero_()
+            self.pair.weight.mul_(0.1)
+            self.scalar.weight[:2].mul_(0.01)
+            self.scalar.bias[:2].zero_()
 
-    def zone_inputs(self, obs: torch.Tensor) -> torch.Tensor:
-        """(B, n, 3 F + 2 + extra): own features, the neighbours' mean, all zones' mean, demand, time."""
+    def prepare(self, obs: torch.Tensor) -> torch.Tensor:
+        """(B, n, 3 F + 2 + extra) zone inputs: own features, the neighbours' mean, all zones' mean, demand,
+        time. They depend on the observation only, so an update computes them once for its whole batch."""
         n, F = self.n_nodes, self.blocks
         B = obs.shape[0]
         own = obs[:, : n * F].view(B, F, n).transpose(1, 2)
@@ -239,28 +233,14 @@ class SharedAgent(_Heads):
             parts.append(obs[:, n * F:].unsqueeze(1).expand(B, n, self.extra))
         return torch.cat(parts, dim=-1)
 
-    def _encode(self, obs: torch.Tensor) -> torch.Tensor:
-        return tanh(self.enc2(tanh(self.enc1(self.zone_inputs(obs)))))
-
-    def _policy(self, h: torch.Tensor) -> torch.Tensor:
-        scores = torch.matmul(self.query(h), self.key(h).transpose(1, 2))  # (B, n, n): q_i . k_j
-        send = scores.gather(2, self.nbr.expand(h.shape[0], -1, -1)) + self.reach(h) * self.dnorm
-        return torch.cat([self.keep(h), send], dim=-1)
-
-    def _value(self, obs: torch.Tensor, h: torch.Tensor | None) -> torch.Tensor:
-        if not self.trunk:
-            h = tanh(self.val2(tanh(self.val1(self.zone_inputs(obs)))))
-        return self.val_out(h).sum(dim=(1, 2))
-
-    def logits(self, obs: torch.Tensor) -> torch.Tensor:
-        return self._policy(self._encode(obs))
-
-    def value(self, obs: torch.Tensor) -> torch.Tensor:
-        return self._value(obs, self._encode(obs) if self.trunk else None)
-
-    def logits_and_value(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        h = self._encode(obs)
-        return self._policy(h), self._value(obs, h)
+    def heads(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(logits (B, n, k + 1), value (B,)) of prepared zone inputs."""
+        h = self.act(self.enc2(self.act(self.enc1(z))))
+        q, key = self.pair(h).split(self.embed, dim=-1)
+        keep, reach, value = self.scalar(h).split(1, dim=-1)
+        scores = torch.matmul(q, key.transpose(1, 2))  # (B, n, n): q_i . k_j
+        send = scores.gather(2, self.nbr.expand(h.shape[0], -1, -1)) + reach * self.dnorm
+        return torch.cat([keep, send], dim=-1), value.sum(dim=(1, 2))
 
 
 def obs_groups(architecture: str, enc) -> np.ndarray | None:
@@ -274,11 +254,12 @@ def obs_groups(architecture: str, enc) -> np.ndarray | None:
 
 
 def make_agent(architecture: str, enc, hidden: int, layers: int, zone_hidden: int = 32, zone_embed: int = 16,
-               trunk: bool = False):
+               activation: str = "relu"):
     """The agent of ``ppo.architecture`` for an encoding (:class:`sim.env.Encoding`)."""
     choices = int(enc.single_action_space.nvec[0])
     if architecture == "mlp":
         return Agent(enc.obs_dim, enc.n, choices, hidden, layers)
     if architecture == "shared":
-        return SharedAgent(zone_context(enc), 3 + enc.k_intervals, enc.time_features, zone_hidden, zone_embed, trunk)
+        return SharedAgent(zone_context(enc), 3 + enc.k_intervals, enc.time_features, zone_hidden, zone_embed,
+                           activation)
     raise ValueError(f"unknown architecture {architecture!r}")

@@ -33,7 +33,6 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
-import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,6 +43,7 @@ from torch import nn
 
 from common.contracts import training as contract
 from common.errors import UserError
+from sim.jit import numba
 from sim.ppo import checkpoint, validation
 from sim.ppo.agent import RunningMeanStd, make_agent, obs_groups
 from sim.ppo.rollout import Player
@@ -92,6 +92,41 @@ def iteration_episodes(scenario, spec: EnvSpec, seed: int, iteration: int, batch
 def iteration_uniforms(seed: int, iteration: int, shape: tuple[int, ...]) -> np.ndarray:
     """The uniforms of an iteration's action draws, from their own seed: nothing to save with a checkpoint."""
     return np.random.default_rng(np.random.SeedSequence([seed, 104_729, iteration])).random(shape)
+
+
+def scale_rewards(rew: np.ndarray, gamma: float, rms: RunningMeanStd) -> np.ndarray:
+    """Each decision's reward over the running deviation of the discounted return (updated by each step's
+    returns in turn, as they come), clipped to [-10, 10]."""
+    out = np.empty_like(rew)
+    stats = np.array([float(rms.mean), float(rms.var), float(rms.count)])
+    _scale_rewards(rew.astype(np.float64), gamma, np.zeros(rew.shape[1]), out, stats)
+    rms.mean, rms.var, rms.count = (np.asarray(x) for x in stats)
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _scale_rewards(rew, gamma, ret, out, stats):
+    """:func:`scale_rewards` in compiled code: ``stats`` (mean, var, count) is RunningMeanStd's state."""
+    T, B = rew.shape
+    for t in range(T):
+        m = 0.0
+        for b in range(B):
+            ret[b] = ret[b] * gamma + np.float32(rew[t, b])
+            m += ret[b]
+        m /= B
+        v = 0.0
+        for b in range(B):
+            v += (ret[b] - m) ** 2
+        v /= B
+        mean, var, count = stats[0], stats[1], stats[2]
+        total = count + B
+        delta = m - mean
+        stats[0] = mean + delta * B / total
+        stats[1] = (var * count + v * B + delta * delta * count * B / total) / total
+        stats[2] = total
+        scale = np.sqrt(stats[1] + 1e-8)
+        for b in range(B):
+            out[t, b] = min(max(np.float32(rew[t, b]) / scale, -10.0), 10.0)
 
 
 # ------------------------------------------------------------------- the run
@@ -143,9 +178,8 @@ class Run:
         # ``learner``, the same network on config.device (itself on the CPU), synced after each update.
         self.device = torch.device(config.device)
         self.learner = self.agent if self.device.type == "cpu" else copy.deepcopy(self.agent).to(self.device)
-        # foreach: one kernel per step for all the tensors, the same numbers as the per-tensor loop, and
-        # faster on the CPU, where torch's default is the loop.
-        self.opt = torch.optim.Adam(self.learner.parameters(), lr=config.lr, eps=1e-5, foreach=True)
+        # fused: one kernel per step for all the tensors, the fastest of torch's Adams on the CPU.
+        self.opt = torch.optim.Adam(self.learner.parameters(), lr=config.lr, eps=1e-5, fused=True)
         self.gen = torch.Generator().manual_seed(seed)
         self.obs_rms = RunningMeanStd((enc.obs_dim,), obs_groups(config.architecture, enc)) if config.norm_obs else None
         self.ret_rms = RunningMeanStd(()) if config.norm_reward else None
@@ -207,24 +241,19 @@ class Run:
         raw = self.enc.reward(played.queue, played.evmt, played.left)  # (T, B), unscaled
         rew = raw.astype(np.float32)
         if self.ret_rms is not None:
-            ret = np.zeros(B)
-            for t in range(T):
-                ret = ret * cfg.gamma + raw[t].astype(np.float32)
-                self.ret_rms.update(ret)
-                rew[t] = np.clip(raw[t].astype(np.float32) / math.sqrt(self.ret_rms.var + 1e-8), -10.0, 10.0)
+            rew = scale_rewards(rew, cfg.gamma, self.ret_rms)
         sim = self.player.sim
         results = [sim.result(b) for b in range(B)]
         ep_info = {"r": raw.sum(axis=0), "avg_wait_min": [r.avg_wait_min for r in results],
                    "evmt_miles": [r.evmt_miles for r in results], "rebalance_trips": [r.rebalance_trips for r in results]}
-        obs = torch.from_numpy(played.obs.reshape(T * B, -1))
-        act = torch.from_numpy(played.actions.reshape(T * B, self.n))
-        with torch.no_grad():  # the whole batch at once: one pass, not one per decision
-            logp_all = torch.log_softmax(self.agent.logits(obs), dim=-1)
-            logp = logp_all.gather(-1, act.unsqueeze(-1)).squeeze(-1).sum(-1)
-            val = self.agent.value(obs)
-            last_v = self.agent.value(torch.from_numpy(played.final_obs)).numpy()
-        batch = {"obs": played.obs, "act": played.actions, "logp": logp.numpy().reshape(T, B),
-                 "val": val.numpy().reshape(T, B), "rew": rew, "last_v": last_v}
+        if played.value is not None:  # the compiled actor gave the values with the actions
+            val, last_v = played.value, played.final_value
+        else:  # the mlp's value network: the whole batch at once, not one pass per decision
+            with torch.no_grad():
+                val = self.agent.value(torch.from_numpy(played.obs.reshape(T * B, -1))).numpy().reshape(T, B)
+                last_v = self.agent.value(torch.from_numpy(played.final_obs)).numpy()
+        batch = {"obs": played.obs, "act": played.actions, "logp": played.logp.astype(np.float32), "val": val,
+                 "rew": rew, "last_v": last_v}
         return batch, ep_info
 
     def advantages(self, batch: dict) -> tuple[np.ndarray, np.ndarray]:
@@ -238,7 +267,8 @@ class Run:
     def update(self, batch: dict, adv: np.ndarray, returns: np.ndarray) -> dict:
         """The clipped-surrogate epochs; the mean of each loss statistic."""
         cfg, T, B, device, learner = self.config, self.T, self.B, self.device, self.learner
-        b_obs = torch.from_numpy(batch["obs"].reshape(T * B, -1)).to(device)
+        with torch.no_grad():  # what the networks take, computed once for the whole batch
+            b_x = learner.prepare(torch.from_numpy(batch["obs"].reshape(T * B, -1)).to(device))
         b_act = torch.from_numpy(batch["act"].reshape(T * B, self.n)).to(device)
         b_logp = torch.from_numpy(batch["logp"].reshape(-1)).to(device)
         b_adv = torch.from_numpy(adv.reshape(-1).astype(np.float32)).to(device)
@@ -250,7 +280,7 @@ class Run:
             perm = torch.randperm(T * B, generator=self.gen)
             for lo in range(0, T * B, cfg.minibatch):
                 mb = perm[lo : lo + cfg.minibatch].to(device)
-                _, new_logp, entropy, new_v = learner.act(b_obs[mb], b_act[mb], entropy_grad=cfg.ent_coef != 0)
+                new_logp, entropy, new_v = learner.evaluate(b_x[mb], b_act[mb], entropy_grad=cfg.ent_coef != 0)
                 log_ratio = new_logp - b_logp[mb]
                 ratio = log_ratio.exp()
                 mb_adv = b_adv[mb]

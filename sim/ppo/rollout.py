@@ -95,15 +95,17 @@ def _normalise(raw, mean, var, on, out):
 
 @numba.njit(cache=True, nogil=True)
 def play(st, net, K, scale, time_on, day_start, horizon, dest, dpr, params, layout, nbr, dnorm, static,
-         norm, mean, var, count, groups, n_groups, learn, u, greedy, obs_out, act_out, queue_out, evmt_out,
-         left_out, final_out, weighted):
+         norm, mean, var, count, groups, n_groups, learn, u, greedy, obs_out, act_out, logp_out, value_out,
+         queue_out, evmt_out, left_out, final_out, final_value, weighted):
     """Play every episode of the batch to its horizon (module docstring); returns the decisions made.
 
     ``norm``: observations are normalised by (mean, var); ``learn``: the normaliser is updated by every
     decision's observations first (training), else left as it is. ``u`` (T, B, n): the uniforms of the
     draws (unused when ``greedy``). Outputs: ``obs_out`` (T, B, D) float32 (as the policy saw them),
-    ``act_out`` (T, B, n), ``queue_out``/``evmt_out``/``left_out`` (T, B), ``final_out`` (B, D) the
-    normalised observation at the horizon (the value's bootstrap).
+    ``act_out`` (T, B, n), ``logp_out`` (T, B) the log-probability of each joint action, ``value_out``
+    (T, B) the shared network's value of each state (the mlp's is left as it is), ``queue_out``/
+    ``evmt_out``/``left_out`` (T, B), ``final_out`` (B, D) the normalised observation at the horizon
+    and ``final_value`` (B,) its value (the bootstrap).
     """
     B, n = st.v.shape
     D = obs_out.shape[2]
@@ -128,8 +130,8 @@ def play(st, net, K, scale, time_on, day_start, horizon, dest, dpr, params, layo
             _update_rms(raw, mean, var, count, groups, n_groups)
         _normalise(raw, mean, var, norm, o)
         obs_out[t] = o
-        actor.logits(o, params, layout, nbr, dnorm, static, lg)
-        actor.choose(lg, u[t], greedy, act)
+        actor.forward(o, params, layout, nbr, dnorm, static, lg, value_out[t])
+        actor.choose(lg, u[t], greedy, act, logp_out[t])
         act_out[t] = act
         for b in range(B):
             if st.done[b]:
@@ -150,6 +152,7 @@ def play(st, net, K, scale, time_on, day_start, horizon, dest, dpr, params, layo
         t += 1
     _observe(st, net, K, scale, time_on, day_start, horizon, due, raw)
     _normalise(raw, mean, var, norm, final_out)
+    actor.forward(final_out, params, layout, nbr, dnorm, static, lg, final_value)
     return t
 
 
@@ -159,10 +162,13 @@ class Played:
 
     obs: np.ndarray  # (T, B, D) float32, normalised
     actions: np.ndarray  # (T, B, n)
+    logp: np.ndarray  # (T, B) log-probability of each joint action
+    value: np.ndarray | None  # (T, B) the value of each state, where the compiled actor gives it (shared)
     queue: np.ndarray  # (T, B) the reward's queue term of each decision
     evmt: np.ndarray  # (T, B) its EVMT
     left: np.ndarray  # (T, B) riders who left unserved in its interval
     final_obs: np.ndarray  # (B, D) float32, normalised
+    final_value: np.ndarray | None  # (B,) its value, as ``value``
 
 
 def play_loaded(sim: BatchSim, enc, agent, rms, u: np.ndarray | None, learn: bool, greedy: bool) -> Played:
@@ -179,13 +185,16 @@ def play_loaded(sim: BatchSim, enc, agent, rms, u: np.ndarray | None, learn: boo
     var = rms.var if norm else np.ones(D)
     count = np.array(np.broadcast_to(rms.count, (D,)), np.float64) if norm else np.zeros(D)
     groups = np.arange(D) if not norm or rms.groups is None else rms.groups
-    out = Played(np.zeros((T, B, D), np.float32), np.zeros((T, B, enc.n), np.int64), np.zeros((T, B)),
-                 np.zeros((T, B)), np.zeros((T, B)), np.zeros((B, D), np.float32))
+    value, final_value = np.zeros((T, B), np.float32), np.zeros(B, np.float32)
+    out = Played(np.zeros((T, B, D), np.float32), np.zeros((T, B, enc.n), np.int64), np.zeros((T, B)), value,
+                 np.zeros((T, B)), np.zeros((T, B)), np.zeros((T, B)), np.zeros((B, D), np.float32), final_value)
     u = np.zeros((T, B, enc.n)) if u is None else np.ascontiguousarray(u, np.float64)
-    play(sim.st, sim.net, enc.k_intervals, float(enc.scale), bool(enc.time_features), float(enc.scenario.day_start_s or 0),
-         float(enc.horizon_s), dest, float(enc.dpr), params, layout, nbr, dnorm, static, norm, mean, var, count,
-         groups, int(groups.max()) + 1, learn, u, greedy, out.obs, out.actions, out.queue, out.evmt, out.left, out.final_obs,
-         bool(enc.objective.weighted))
+    play(sim.st, sim.net, enc.k_intervals, float(enc.scale), bool(enc.time_features),
+         float(enc.scenario.day_start_s or 0), float(enc.horizon_s), dest, float(enc.dpr), params, layout, nbr, dnorm,
+         static, norm, mean, var, count, groups, int(groups.max()) + 1, learn, u, greedy, out.obs, out.actions,
+         out.logp, value, out.queue, out.evmt, out.left, out.final_obs, final_value, bool(enc.objective.weighted))
+    if not actor.has_value(layout):
+        out.value = out.final_value = None
     if norm:
         rms.mean, rms.var, rms.count = mean, var, count
     return out
