@@ -264,10 +264,12 @@ stages:
       - sim/policies/maxweight.py
       - sim/policies/ppo.py
       - sim/ppo/__init__.py
+      - sim/ppo/actor.py
       - sim/ppo/agent.py
       - sim/ppo/algorithm.py
       - sim/ppo/checkpoint.py
       - sim/ppo/jobs.py
+      - sim/ppo/rollout.py
       - sim/ppo/settings.py
       - sim/ppo/validation.py
       - sim/runner.py
@@ -354,8 +356,10 @@ stages:
       - sim/objective.py
       - sim/policies
       - sim/ppo/__init__.py
+      - sim/ppo/actor.py
       - sim/ppo/agent.py
       - sim/ppo/checkpoint.py
+      - sim/ppo/rollout.py
       - sim/replay.py
       - sim/runner.py
       - sim/scenario.py
@@ -424,10 +428,12 @@ stages:
       - sim/objective.py
       - sim/policies
       - sim/ppo/__init__.py
+      - sim/ppo/actor.py
       - sim/ppo/agent.py
       - sim/ppo/algorithm.py
       - sim/ppo/checkpoint.py
       - sim/ppo/jobs.py
+      - sim/ppo/rollout.py
       - sim/ppo/settings.py
       - sim/ppo/validation.py
       - sim/runner.py

@@ -117,7 +117,7 @@ ppo:                               # PPO (sim/ppo); `python -m config --resolved
     alphas: [0.01, 0.1, 1, 10, 100, 1000]  # distinct, >= 0 (the paper's Table 1's)
     fleet: null                    # null: the first of eval.fleets (vehicles, or e.g. "1.25x")
     warm_start: below              # below (alphas under alpha fine-tune the train stage's policy; alpha is it) | all | none (all from scratch, the paper's way)
-    iterations: 400                # of a policy from scratch
+    iterations: 250                # of a policy from scratch
     warm_iterations: 100           # of a fine-tuning
     seeds: 1                       # training seeds per alpha
   profiles:

@@ -77,22 +77,33 @@ def training_figure(runs: dict[int, dict], fleet: int) -> str:
 
 
 def validation_figure(runs: dict[int, dict], baseline: dict | None, fleet: int) -> str | None:
+    """Each seed's greedy policy on the validation episodes at every checkpoint, against the iterations
+    and against the training's wall time, beside MaxWeight's level on the same episodes."""
     if not any("val_avg_wait_min" in c for c in runs.values()):
         return None
-    fig, axes = new_figure(figsize=(8, 2.6), ncols=2)
-    for ax, key, base_key, label in ((axes[0], "val_avg_wait_min", "avg_wait_min", "average wait (min)"),
-                                     (axes[1], "val_evmt_miles", "evmt_miles", "EVMT per episode (mi)")):
-        for k, (seed, curves) in enumerate(runs.items()):
-            if key in curves:
-                x, y = curves[key]
-                ax.plot(x + 1, y, marker="o", ms=2.0, lw=1, color=COLORS["PPO"],
+    fig, axes = new_figure(figsize=(8, 4.6), ncols=2, nrows=2, squeeze=False)
+    for row, along in enumerate(("iteration", "wall time (s)")):
+        for ax, key, base_key, label in ((axes[row][0], "val_avg_wait_min", "avg_wait_min", "average wait (min)"),
+                                         (axes[row][1], "val_evmt_miles", "evmt_miles", "EVMT per episode (mi)")):
+            for k, (seed, curves) in enumerate(runs.items()):
+                if key not in curves:
+                    continue
+                steps, y = curves[key]
+                if row == 0:
+                    x = steps + 1
+                elif "elapsed_s" in curves:
+                    clock = dict(zip(*curves["elapsed_s"]))
+                    x = np.array([clock.get(s, np.nan) for s in steps])
+                else:
+                    continue
+                ax.plot(x, y, marker="o", ms=2.0, lw=1, color=COLORS["PPO"],
                         ls=SEED_STYLES[k % len(SEED_STYLES)], label=f"PPO seed {seed} (greedy)")
-        if baseline and base_key in baseline:
-            ax.axhline(baseline[base_key], color=COLORS["MaxWeight"], lw=1, ls="--", label="MaxWeight")
-        ax.set_xlabel("iteration")
-        ax.set_title(f"validation: {label}", fontsize=8)
-    axes[0].set_yscale("log")
-    axes[0].legend(frameon=False, fontsize=7)
+            if baseline and base_key in baseline:
+                ax.axhline(baseline[base_key], color=COLORS["MaxWeight"], lw=1, ls="--", label="MaxWeight")
+            ax.set_xlabel(along)
+            ax.set_title(f"validation: {label}", fontsize=8)
+        axes[row][0].set_yscale("log")
+    axes[0][0].legend(frameon=False, fontsize=7)
     fig.suptitle(f"fleet {fleet}: validation episodes (seeds apart from the test seeds)", fontsize=8)
     fig.tight_layout()
     return svg_text(fig)

@@ -267,7 +267,7 @@ def _run_steps(st, net, b, lazy):
     next_decision = t0 - t0 % net.interval + net.interval
     while True:
         acc += waiting  # q[t], the post-matching queue of step t
-        if weighted:
+        if weighted and waiting > 0:  # with nobody waiting every term is 0
             for i in range(qlen.shape[0]):
                 wacc += net.qweight[i] * qlen[i]
         t += 1

@@ -7,8 +7,8 @@ read by the policy (:mod:`sim.policies.ppo`), the sweep and the results report.
 
 * ``policy.pt``: the kept policy (the checkpoint of the lowest validation cost): a torch file of
   tensors and plain values only (``torch.load(..., weights_only=True)``): ``format``, ``digest``,
-  ``settings`` (the JSON of ``config.json``), ``agent`` (the networks' state), ``obs_rms`` (the
-  observation normaliser), ``iteration``, ``validation`` (JSON of the validation figures);
+  ``settings`` (the JSON of ``config.json``), ``agent`` (the networks' state), ``obs_dim`` (the
+  size of the observation it acts on), ``obs_rms`` (the observation normaliser), ``iteration``, ``validation`` (JSON of the validation figures);
 * ``checkpoint.pt``: the resumable state of the run (weights, optimiser, generator, normalisers,
   the logged history), read back only by the training itself;
 * ``config.json``: :data:`SETTINGS_KEYS`, everything that determines the run (its digest is

@@ -134,10 +134,9 @@ class PPO(Policy):
 def _check_observation(path: Path, blob: dict, settings: dict, enc) -> None:
     """A one-line UserError where the policy's input is not this scenario's observation (e.g. time bins).
 
-    The trained size is read from the weights themselves, so a policy whose settings do not record
-    it is checked too; ``settings["bins"]`` (recorded for a multi-bin model) says why.
+    ``settings["bins"]`` (recorded for a multi-bin model) says why.
     """
-    trained = int(blob["agent"]["actor.0.weight"].shape[1])
+    trained = int(blob["obs_dim"])
     if trained == enc.obs_dim:
         return
     from sim.scenario import bins_text

@@ -42,10 +42,8 @@ def pack(agent) -> tuple[np.ndarray, np.ndarray]:
             header = [MLP, D, agent.n_nodes, agent.n_choices, len(linears) - 1, H, 0, 0, 0, 0, TANH]
         elif isinstance(agent, SharedAgent):
             E = agent.embed
-            wq, wk = agent.pair.weight[:E], agent.pair.weight[E:]
-            ws, bs = agent.scalar.weight, agent.scalar.bias
-            parts = [agent.enc1.weight.T, agent.enc1.bias, agent.enc2.weight.T, agent.enc2.bias, wq.T, wk.T,
-                     ws[0], bs[:1], ws[1], bs[1:2], ws[2], bs[2:]]
+            parts = [agent.enc1.weight.T, agent.enc1.bias, agent.enc2.weight.T, agent.enc2.bias,
+                     agent.head.weight.T, agent.head.bias]
             H = agent.enc2.out_features
             D = agent.n_nodes * agent.blocks + agent.extra
             header = [SHARED, D, agent.n_nodes, agent.n_choices, 2, H, E, agent.blocks, agent.extra,
@@ -172,29 +170,23 @@ def _shared_logits(o, params, layout, nbr, dnorm, static, out, value):
     _activate(h, params[off[1] : off[1] + H], relu)
     h = np.dot(h, _matrix(params, off[2], H, H))
     _activate(h, params[off[3] : off[3] + H], relu)
-    query = np.dot(h, _matrix(params, off[4], H, E))
-    key = np.dot(h, _matrix(params, off[5], H, E))
-    w_keep, b_keep = params[off[6] : off[6] + H], params[off[7]]
-    w_reach, b_reach = params[off[8] : off[8] + H], params[off[9]]
-    w_val, b_val = params[off[10] : off[10] + H], params[off[11]]
+    y = np.dot(h, _matrix(params, off[4], H, 2 * E + 3))  # [query | key | keep | reach | value] per zone
+    bias = params[off[5] : off[5] + 2 * E + 3]
+    for r in range(B * n):
+        for c in range(2 * E + 3):
+            y[r, c] += bias[c]
     for b in range(B):
         v = np.float32(0.0)
         for i in range(n):
             r = b * n + i
-            keep = b_keep
-            reach = b_reach
-            zone_v = b_val
-            for u in range(H):
-                keep += h[r, u] * w_keep[u]
-                reach += h[r, u] * w_reach[u]
-                zone_v += h[r, u] * w_val[u]
-            v += zone_v
-            out[b, i, 0] = keep
+            reach = y[r, 2 * E + 1]
+            v += y[r, 2 * E + 2]
+            out[b, i, 0] = y[r, 2 * E]
             for c in range(k):
                 rj = b * n + nbr[i, c]
                 s = np.float32(0.0)
                 for e in range(E):
-                    s += query[r, e] * key[rj, e]
+                    s += y[r, e] * y[rj, E + e]
                 out[b, i, c + 1] = s + reach * dnorm[i, c]
         value[b] = v
 
@@ -220,7 +212,7 @@ def choose(lg, u, greedy, act, logp):
     of uniform ``u[b, i]`` from its softmax; ``logp[b]`` the log-probability of episode b's joint action
     (the sum over its heads)."""
     B, n, C = lg.shape
-    w = np.empty(C)
+    w = np.empty(C, np.float32)
     for b in range(B):
         lp = 0.0
         for i in range(n):
@@ -230,14 +222,14 @@ def choose(lg, u, greedy, act, logp):
                 if lg[b, i, c] > top:
                     top = lg[b, i, c]
                     best = c
-            total = 0.0
+            total = np.float32(0.0)
             for c in range(C):
-                w[c] = np.exp(np.float64(lg[b, i, c]) - top)
+                w[c] = np.exp(lg[b, i, c] - top)
                 total += w[c]
             pick = best
             if not greedy:
-                target = u[b, i] * total
-                acc = 0.0
+                target = np.float32(u[b, i]) * total
+                acc = np.float32(0.0)
                 pick = C - 1
                 for c in range(C):
                     acc += w[c]
@@ -245,5 +237,5 @@ def choose(lg, u, greedy, act, logp):
                         pick = c
                         break
             act[b, i] = pick
-            lp += np.float64(lg[b, i, pick]) - top - np.log(total)
+            lp += np.float64(lg[b, i, pick] - top) - np.log(np.float64(total))
         logp[b] = lp

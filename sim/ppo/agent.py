@@ -164,6 +164,7 @@ class Agent(_Heads):
         self.n_nodes, self.n_choices = n_nodes, n_choices
         self.actor = _mlp([obs_dim] + [hidden] * layers + [n_nodes * n_choices], out_scale=0.01)
         self.critic = _mlp([obs_dim] + [hidden] * layers + [1], out_scale=1.0)
+        self.obs_dim = obs_dim
 
     def heads(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return self.logits(obs), self.value(obs)
@@ -203,6 +204,7 @@ class SharedAgent(_Heads):
         self.n_nodes, k = nbr.shape
         self.n_choices = k + 1
         self.blocks, self.extra = blocks, extra
+        self.obs_dim = self.n_nodes * blocks + extra
         self.register_buffer("nbr", nbr, persistent=False)
         # mean over Neighbor(i) as a product: A[i, j] = 1 / k for j in Neighbor(i) (cheaper than a gather)
         mean = torch.zeros(self.n_nodes, self.n_nodes)
@@ -213,13 +215,12 @@ class SharedAgent(_Heads):
         inputs = 3 * blocks + self.static.shape[1] + extra
         self.enc1, self.enc2 = nn.Linear(inputs, hidden), nn.Linear(hidden, hidden)
         self.embed = embed
-        # one product each for the pair's two halves and the three scalar heads (keep, reach, value)
-        self.pair = nn.Linear(hidden, 2 * embed, bias=False)  # [query | key]
-        self.scalar = nn.Linear(hidden, 3)  # [keep | reach | value]
+        # one product for every head of an embedding: [query | key | keep | reach | value]
+        self.head = nn.Linear(hidden, 2 * embed + 3)
         with torch.no_grad():  # a near-uniform first policy, as the mlp's scaled output layer
-            self.pair.weight.mul_(0.1)
-            self.scalar.weight[:2].mul_(0.01)
-            self.scalar.bias[:2].zero_()
+            self.head.weight[: 2 * embed].mul_(0.1)
+            self.head.weight[2 * embed : 2 * embed + 2].mul_(0.01)
+            self.head.bias[: 2 * embed + 2].zero_()
 
     def prepare(self, obs: torch.Tensor) -> torch.Tensor:
         """(B, n, 3 F + 2 + extra) zone inputs: own features, the neighbours' mean, all zones' mean, demand,
@@ -236,8 +237,7 @@ class SharedAgent(_Heads):
     def heads(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(logits (B, n, k + 1), value (B,)) of prepared zone inputs."""
         h = self.act(self.enc2(self.act(self.enc1(z))))
-        q, key = self.pair(h).split(self.embed, dim=-1)
-        keep, reach, value = self.scalar(h).split(1, dim=-1)
+        q, key, keep, reach, value = self.head(h).split([self.embed, self.embed, 1, 1, 1], dim=-1)
         scores = torch.matmul(q, key.transpose(1, 2))  # (B, n, n): q_i . k_j
         send = scores.gather(2, self.nbr.expand(h.shape[0], -1, -1)) + reach * self.dnorm
         return torch.cat([keep, send], dim=-1), value.sum(dim=(1, 2))

@@ -277,20 +277,23 @@ class Run:
         stats: dict[str, list[float]] = {"policy_loss": [], "value_loss": [], "entropy": [], "approx_kl": [],
                                          "clipfrac": []}
         for _ in range(cfg.epochs):
-            perm = torch.randperm(T * B, generator=self.gen)
+            # The epoch's shuffle applied once, so that each minibatch is a slice (the same rows in the same order).
+            perm = torch.randperm(T * B, generator=self.gen).to(device)
+            e_x, e_act, e_logp, e_adv, e_ret, e_val = (t[perm] for t in (b_x, b_act, b_logp, b_adv, b_ret, b_val))
             for lo in range(0, T * B, cfg.minibatch):
-                mb = perm[lo : lo + cfg.minibatch].to(device)
-                new_logp, entropy, new_v = learner.evaluate(b_x[mb], b_act[mb], entropy_grad=cfg.ent_coef != 0)
-                log_ratio = new_logp - b_logp[mb]
+                mb = slice(lo, lo + cfg.minibatch)
+                new_logp, entropy, new_v = learner.evaluate(e_x[mb], e_act[mb], entropy_grad=cfg.ent_coef != 0)
+                log_ratio = new_logp - e_logp[mb]
                 ratio = log_ratio.exp()
-                mb_adv = b_adv[mb]
+                mb_adv = e_adv[mb]
                 mb_adv = (mb_adv - mb_adv.mean()) / (mb_adv.std() + 1e-8)
                 pg_loss = torch.max(-mb_adv * ratio, -mb_adv * ratio.clamp(1 - cfg.clip_coef, 1 + cfg.clip_coef)).mean()
+                old_v, ret = e_val[mb], e_ret[mb]
                 if cfg.clip_value:
-                    v_clipped = b_val[mb] + (new_v - b_val[mb]).clamp(-cfg.clip_coef, cfg.clip_coef)
-                    v_loss = 0.5 * torch.max((new_v - b_ret[mb]) ** 2, (v_clipped - b_ret[mb]) ** 2).mean()
+                    v_clipped = old_v + (new_v - old_v).clamp(-cfg.clip_coef, cfg.clip_coef)
+                    v_loss = 0.5 * torch.max((new_v - ret) ** 2, (v_clipped - ret) ** 2).mean()
                 else:
-                    v_loss = 0.5 * ((new_v - b_ret[mb]) ** 2).mean()
+                    v_loss = 0.5 * ((new_v - ret) ** 2).mean()
                 ent = entropy.mean()
                 loss = pg_loss - cfg.ent_coef * ent + cfg.vf_coef * v_loss
                 self.opt.zero_grad()

@@ -93,5 +93,5 @@ def load_init(path: Path, scenario) -> tuple[dict, dict]:
 def policy_blob(digest: str, settings: dict, agent, obs_rms, iteration: int, validation: dict) -> dict:
     """The contents of ``policy.pt`` (:mod:`common.contracts.training`)."""
     return {"format": POLICY_FORMAT, "digest": digest, "settings": json.dumps(settings), "agent": agent.state_dict(),
-            "obs_rms": obs_rms.state() if obs_rms else {}, "iteration": iteration,
+            "obs_dim": agent.obs_dim, "obs_rms": obs_rms.state() if obs_rms else {}, "iteration": iteration,
             "validation": json.dumps(validation)}

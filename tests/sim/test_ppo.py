@@ -20,7 +20,7 @@ from sim.policies.maxweight import MaxWeight
 from sim.policies.ppo import PPO
 from sim.policies.registry import make_policy
 from sim.ppo import algorithm
-from sim.ppo.agent import Agent, RunningMeanStd
+from sim.ppo.agent import RunningMeanStd
 from sim.ppo.algorithm import gae
 from sim.ppo.checkpoint import load as load_checkpoint
 from sim.ppo.settings import EnvSpec, config_for
@@ -78,21 +78,6 @@ def test_running_mean_std_matches_numpy():
     for chunk in np.split(x, 10):
         rms.update(chunk)
     assert np.allclose(rms.mean, x.mean(0), atol=1e-3) and np.allclose(rms.var, x.var(0), rtol=1e-3)
-
-
-def test_agent_sampling_matches_its_distribution():
-    torch.manual_seed(0)
-    agent = Agent(6, n_nodes=2, n_choices=3, hidden=8)
-    with torch.no_grad():
-        agent.actor[-1].bias.copy_(torch.tensor([2.0, 0.0, -1.0, 0.0, 0.0, 0.0]))
-    obs = torch.zeros(20_000, 6)
-    gen = torch.Generator().manual_seed(1)
-    a, logp, ent, _ = agent.act(obs, generator=gen)
-    p = torch.softmax(agent.logits(obs[:1])[0, 0], -1).detach().numpy()
-    freq = np.bincount(a[:, 0].numpy(), minlength=3) / len(a)
-    assert np.allclose(freq, p, atol=0.01)
-    _, logp2, _, _ = agent.act(obs[:5], a[:5])
-    assert torch.allclose(logp[:5], logp2)
 
 
 @pytest.fixture(scope="module")
@@ -253,8 +238,12 @@ def test_a_warm_started_run_starts_from_the_given_policy_and_restarts_when_it_ch
     # from scratch: the initial weights, at least one Adam step (about lr = 1e-3 per weight) from the kept ones
     assert max(float((w_cold[k] - kept["agent"][k]).abs().max()) for k in w_cold) > 1e-4
     # The observation normaliser goes on from the starting policy's statistics.
+    # (pooled over the zones with the shared network: n values of a group per observation)
     rms = load_checkpoint(warm / "checkpoint.pt")["obs_rms"]
-    assert rms["count"] == pytest.approx(kept["obs_rms"]["count"] + 10 * still.episodes_per_iteration)
+    per_obs = scenario.n if still.architecture == "shared" else 1
+    block = slice(0, scenario.n)  # every position of the first block (waiting passengers)
+    added = 10 * still.episodes_per_iteration * per_obs
+    assert rms["count"][block].numpy() == pytest.approx(kept["obs_rms"]["count"][block].numpy() + added)
     # The run's settings name the starting policy: retrained differently, the warm run starts afresh.
     settings = json.loads(load_checkpoint(warm / "policy.pt")["settings"])
     assert settings["init"]["iteration"] == kept["iteration"]

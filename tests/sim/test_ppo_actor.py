@@ -79,6 +79,24 @@ def test_draws_follow_the_softmax_and_greedy_is_the_argmax():
     assert act.tolist() == [[0, 0]]  # the first of equal logits
 
 
+@pytest.mark.parametrize("arch", ARCHS)
+def test_the_learners_log_probabilities_are_the_actors(sc, arch):
+    # The update's first probability ratio is the learner's log-probability over the actor's: 1 before any step.
+    enc = encoding(sc)
+    ag = agent_for(arch, enc, seed=3)
+    o = np.random.default_rng(2).standard_normal((6, enc.obs_dim)).astype(np.float32)
+    params, layout = actor.pack(ag)
+    nbr, dnorm, static = actor.context(ag, enc.n, enc.nbr.shape[1])
+    lg = np.zeros((6, enc.n, enc.nbr.shape[1] + 1), np.float32)
+    actor.forward(o, params, layout, nbr, dnorm, static, lg, np.zeros(6, np.float32))
+    act, logp = np.zeros((6, enc.n), np.int64), np.zeros(6)
+    actor.choose(lg, np.random.default_rng(3).random((6, enc.n)), False, act, logp)
+    with torch.no_grad():
+        t_logp, entropy, _ = ag.evaluate(ag.prepare(torch.from_numpy(o)), torch.from_numpy(act))
+    np.testing.assert_allclose(t_logp.numpy(), logp, rtol=1e-4, atol=1e-4)
+    assert (entropy.numpy() > 0).all() and (entropy.numpy() <= enc.n * np.log(lg.shape[2]) + 1e-4).all()
+
+
 def test_pooled_normalisation_is_numpys_over_each_group():
     rng = np.random.default_rng(2)
     groups = np.array([0, 0, 0, 1, 1, 2])
