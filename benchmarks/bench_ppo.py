@@ -1,13 +1,14 @@
 """How fast PPO learns: decisions per second of this learner and of the learner at a baseline commit, back to back.
 
-    python benchmarks/bench_ppo.py [--json PATH] [--baseline 3852c89] [--iterations 12] [--fleet 1000]
+    python benchmarks/bench_ppo.py [--json PATH] [--baseline 3852c89] [--iterations 12] [--rounds 3] [--fleet 1000]
 
 Each learner trains one policy of the default run's settings (``params.yaml``'s ``ppo``, the fleet's
 dispatch ratio, alpha) on the demand model ``--model-dir`` (``data/model``: run ``dvc repro demand``
 first), one process at a time, one thread each, and reports what its training loop reports per
 iteration: the decisions of the iteration's rollout over the wall time of rollout and update (the
 validation every ``ppo.checkpoint_every`` iterations is outside it, in both). The first iterations
-compile and warm up; the median of the others is the figure. The baseline is the project at
+compile and warm up; the median of the others, over ``--rounds`` rounds in which the learners take
+turns (a slow spell of a shared machine then falls on all of them), is the figure. The baseline is the project at
 ``--baseline``, checked out in a temporary git worktree (removed afterwards) and run from there, so
 both run on this machine, on the same model, in one sitting. This learner is measured with the
 default architecture (``ppo.architecture``) and with the paper's flat MLP (``mlp``).
@@ -68,20 +69,25 @@ train(sc, spec_for(params, fleet), cfg, Path(out), 0, baseline_policy=MaxWeight(
 RATE = re.compile(r"(\d+) dec/s")
 
 
-def measure(tree: Path, driver: str, args: list[str], label: str) -> dict:
-    """Run a learner's driver in ``tree``; its per-iteration decisions per second (median after warm-up)."""
+def measure(tree: Path, driver: str, args: list[str]) -> list[int]:
+    """Run a learner's driver in ``tree``: its decisions per second of each iteration after the warm-up."""
     with tempfile.TemporaryDirectory(prefix="bench_ppo_") as out:
         r = subprocess.run([sys.executable, "-c", driver, *args[:3], out, *args[3:]], cwd=tree,
                            capture_output=True, text=True, env=_env(tree))
     if r.returncode != 0:
-        sys.exit(f"error: {label} failed:\n{r.stderr[-3000:]}")
+        sys.exit(f"error: the learner in {tree} failed:\n{r.stderr[-3000:]}")
     rates = [int(m.group(1)) for m in map(RATE.search, r.stdout.splitlines()) if m]
     if len(rates) <= WARMUP:
-        sys.exit(f"error: {label} reported {len(rates)} iterations; expected more than {WARMUP}")
-    kept = rates[WARMUP:]
-    figure = {"decisions_per_s": statistics.median(kept), "iterations": len(kept), "per_iteration": kept}
-    print(f"{label:<32} {figure['decisions_per_s']:8.0f} decisions/s (median of {len(kept)} iterations; "
-          f"min {min(kept)}, max {max(kept)})", flush=True)
+        sys.exit(f"error: the learner in {tree} reported {len(rates)} iterations; expected more than {WARMUP}")
+    return rates[WARMUP:]
+
+
+def summary(label: str, rounds: list[list[int]]) -> dict:
+    kept = [r for rnd in rounds for r in rnd]
+    figure = {"decisions_per_s": statistics.median(kept), "iterations": len(kept),
+              "per_round": [statistics.median(r) for r in rounds], "per_iteration": kept}
+    print(f"{label:<32} {figure['decisions_per_s']:8.0f} decisions/s (median of {len(kept)} iterations in "
+          f"{len(rounds)} rounds; round medians {', '.join(f'{x:.0f}' for x in figure['per_round'])})", flush=True)
     return figure
 
 
@@ -97,7 +103,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--baseline", default="3852c89", help="the commit to compare with (default 3852c89)")
-    ap.add_argument("--iterations", type=int, default=12, help="iterations per learner, warm-up included")
+    ap.add_argument("--iterations", type=int, default=12, help="iterations per learner and round, warm-up included")
+    ap.add_argument("--rounds", type=int, default=3, help="rounds of the learners in turn")
     ap.add_argument("--fleet", type=int, default=1000)
     ap.add_argument("--model-dir", type=Path, default=Path("data/model"))
     args = ap.parse_args()
@@ -110,23 +117,36 @@ def main() -> None:
 
     arch = load(TrainView, REPO / "params.yaml").ppo.resolved().architecture
     common = [str(model), str(args.fleet), str(args.iterations)]
+    learners = {"baseline": None, "current": arch, "mlp": "mlp"}
+    if arch == "mlp":
+        del learners["mlp"]
+    rounds: dict[str, list[list[int]]] = {k: [] for k in learners}
     worktree = Path(tempfile.mkdtemp(prefix="bench_ppo_baseline_"))
     try:
         subprocess.run(["git", "worktree", "add", "--detach", str(worktree), args.baseline], cwd=REPO, check=True,
                        capture_output=True)
-        base = measure(worktree, BASELINE_DRIVER, common, f"baseline {args.baseline} (mlp)")
+        # The learners take turns, round after round, so that a slow spell of the machine falls on all of them.
+        for r in range(args.rounds):
+            for key, which in learners.items():
+                if which is None:
+                    rates = measure(worktree, BASELINE_DRIVER, common)
+                else:
+                    rates = measure(REPO, CURRENT_DRIVER, [*common, which])
+                rounds[key].append(rates)
+                print(f"round {r + 1}: {key:<8} {statistics.median(rates):8.0f} decisions/s", flush=True)
     finally:
         subprocess.run(["git", "worktree", "remove", "--force", str(worktree)], cwd=REPO, capture_output=True)
         shutil.rmtree(worktree, ignore_errors=True)
-    current = measure(REPO, CURRENT_DRIVER, [*common, arch], f"this learner ({arch})")
-    mlp = current if arch == "mlp" else measure(REPO, CURRENT_DRIVER, [*common, "mlp"], "this learner (mlp)")
+    base = summary(f"baseline {args.baseline} (mlp)", rounds["baseline"])
+    current = summary(f"this learner ({arch})", rounds["current"])
+    mlp = current if arch == "mlp" else summary("this learner (mlp)", rounds["mlp"])
     out = {
         "decisions_per_s": current["decisions_per_s"], "architecture": arch,
         "decisions_per_s_mlp": mlp["decisions_per_s"],
         "baseline_decisions_per_s": base["decisions_per_s"], "baseline": args.baseline,
         "ratio": current["decisions_per_s"] / base["decisions_per_s"],
         "ratio_mlp": mlp["decisions_per_s"] / base["decisions_per_s"],
-        "fleet": args.fleet, "iterations": args.iterations, "warmup": WARMUP,
+        "fleet": args.fleet, "iterations": args.iterations, "rounds": args.rounds, "warmup": WARMUP,
         "runs": {"baseline": base, "current": current, "mlp": mlp},
     }
     print(f"ratio {out['ratio']:.2f} ({arch}), ratio_mlp {out['ratio_mlp']:.2f}")

@@ -1,5 +1,5 @@
-profile: default
-iterations: 700
+profile:
+iterations: 800
 episodes_per_iteration: 8
 epochs: 2
 minibatch: 256
@@ -12,8 +12,11 @@ clip_value: true
 ent_coef: 0.0
 vf_coef: 0.5
 max_grad_norm: 0.5
+architecture: shared
 hidden: 256
 layers: 2
+zone_hidden: 32
+zone_embed: 16
 norm_obs: true
 norm_reward: true
 checkpoint_every: 10

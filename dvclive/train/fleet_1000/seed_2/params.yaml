@@ -1,0 +1,35 @@
+profile:
+iterations: 800
+episodes_per_iteration: 8
+epochs: 2
+minibatch: 256
+lr: 0.001
+anneal_lr: false
+gamma: 0.99
+gae_lambda: 0.95
+clip_coef: 0.2
+clip_value: true
+ent_coef: 0.0
+vf_coef: 0.5
+max_grad_norm: 0.5
+architecture: shared
+hidden: 256
+layers: 2
+zone_hidden: 32
+zone_embed: 16
+norm_obs: true
+norm_reward: true
+checkpoint_every: 10
+validation_episodes: 4
+validation_seed: 10000
+device: cpu
+alpha: 10.0
+neighbors: min(30, n-1)
+dispatch_ratio: 0.5
+rebalance_interval: 100
+horizon_s: 36000
+obs_due_intervals: 3
+evmt_unit: max_row_sum
+queue_weights: arrival_share
+seed: 2
+fleet: 1000
