@@ -11,6 +11,7 @@ import ast
 import importlib
 import re
 import subprocess
+from pathlib import Path
 
 import pytest
 import yaml
@@ -141,8 +142,8 @@ def test_no_history_in_the_code_the_params_or_the_front_door():
     """Measurements and history go in commits and docs/, not in the code, params.yaml, dvc.yaml or the README."""
     files = subprocess.run(["git", "ls-files", "-co", "--exclude-standard"], cwd=REPO, capture_output=True, text=True,
                            check=True).stdout.split()
-    checked = [f for f in files if (f.endswith(".py") and not f.startswith("tests/"))
-               or f in ("params.yaml", "dvc.yaml", "README.md")]
+    this = str(Path(__file__).resolve().relative_to(REPO))  # it holds the pattern
+    checked = [f for f in files if (f.endswith(".py") and f != this) or f in ("params.yaml", "dvc.yaml", "README.md")]
     found = [f"{f}: {m.group(0)!r}" for f in checked if (REPO / f).is_file()
              for m in [HISTORY.search((REPO / f).read_text())] if m]
     assert not found, found

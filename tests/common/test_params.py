@@ -162,7 +162,7 @@ def test_matrix_csv_round_trip(tmp_path):
     ],
 )
 def test_yaml_traps_are_one_line_errors(tmp_path, old, new, message):
-    """Duplicate keys and invalid unquoted dates fail with a one-line message naming the file (issue 9, item 7)."""
+    """Duplicate keys and invalid unquoted dates fail with a one-line message naming the file."""
     text = (REPO / "params.yaml").read_text()
     assert old in text
     bad = tmp_path / "params.yaml"

@@ -5,7 +5,7 @@ otherwise (the default ``clean.holiday_cutoff``, 22 December 2019, keeps all of 
 
 * February to November go through every stage. Such a month has too few trips per zone for the
   goodness-of-fit tests: every zone is flagged ``too_few_arrivals``, and the fits report must say
-  so instead of failing (issue 9, items 4-5).
+  so instead of failing.
 * January predates the congestion surcharge (charged from 1 February 2019), so every row fails
   ``clean.congestion_surcharge``: ``clean`` stops with a one-line error naming that rule, and still
   writes the funnel that shows it.
@@ -136,7 +136,7 @@ REPLAY_MONTH = 6  # June 2019: ten fitted and ten held-out weekdays, none of the
 
 def test_a_real_month_replays_its_held_out_days_through_every_benchmark(months):
     """``eval.arrivals: replay`` on a real month: the recorded trips of its held-out weekdays, exactly
-    as recorded, beside the Poisson episodes, with the two rankings (issue 11, item 3)."""
+    as recorded, beside the Poisson episodes, with the two rankings."""
     months.start(REPLAY_MONTH)
     for module in (*BEFORE_ZONES, *AFTER_ZONES):
         months.stage(module)

@@ -1,4 +1,4 @@
-"""Clean stage on input it cannot use (issue 9, "nothing lost, no tracebacks").
+"""Clean stage on input it cannot use.
 
 A step that removes every row is a one-line error naming the step's parameter (for
 ``clean``, the rule and the values it expected and found), and the funnel is still

@@ -1,4 +1,4 @@
-"""Zones stage errors name the user's file, not only its copy in data/raw (issue 9).
+"""Zones stage errors name the user's file, not only its copy in data/raw.
 
 The stage reads ``data/raw/taxi_zones.zip`` and ``data/raw/taxi_zone_lookup.csv``; the user
 fixes ``data.local.zones`` / ``data.local.lookup`` (or looks at ``data.urls.*``), so a message
