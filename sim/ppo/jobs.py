@@ -116,5 +116,8 @@ def describe(job: Job) -> dict:
     if job.init:
         out["init"] = job.init
     if job.fleet is None:
-        out["note"] = "a relative fleet: its vehicles are known once the demand model exists"
+        # The folders are named by vehicles, not as the fleet is written.
+        out["out"] = None
+        out.pop("init", None)
+        out["note"] = "a relative fleet: its vehicles and folders are known once the demand model exists"
     return out

@@ -114,3 +114,4 @@ def test_config_resolved_lists_every_job_as_the_stages_would_run_it(tmp_path):
     # a relative fleet before the demand model exists: its vehicles unknown, said so
     rel = resolved(tmp_path, {"eval.fleets": ["1.25x"], "ppo.sweep.warm_start": "none"})
     assert rel["train"][0]["fleet"] is None and "relative fleet" in rel["train"][0]["note"]
+    assert rel["train"][0]["out"] is None, "a folder named fleet_None is not where the run will write"
