@@ -82,7 +82,7 @@ eval:
   episodes: 10                     # test episodes per policy and fleet (seeds eval.seed, episode 0..N-1)
   seed: 0                          # seed of the test episodes
   fleets: [1000, 600]              # vehicles, or "<f>x": f times the fluid bound, rounded up (sim/fleets.py)
-  policies: [PPO, MaxWeight, BackPressure, Proportional, CostSensitive, None]  # names in sim/policies' registry
+  policies: [PPO, MaxWeight, BackPressure, Proportional, CostSensitive, FluidLP, None]  # names in sim/policies' registry
   arrivals: poisson                # poisson (drawn from the model) | replay (the held-out weekdays' recorded trips, sim/replay.py)
   replay_trip_time: model          # with replay: model (passengers ride t_ij = d_ij / speed) | recorded (their recorded trip times)
 

@@ -190,7 +190,7 @@ def test_lambda_of_the_20_zones_is_the_published_matrix(ws):
 def test_results_of_every_policy_and_the_sweep(full):
     met = json.loads((full / "results/evaluate/metrics.json").read_text())
     for fleet in ("1000", "600"):
-        assert set(met["fleets"][fleet]) == {"PPO", "MaxWeight", "BackPressure", "Proportional", "CostSensitive", "None"}
+        assert set(met["fleets"][fleet]) == {"PPO", "MaxWeight", "BackPressure", "Proportional", "CostSensitive", "FluidLP", "None"}
         ppo = met["fleets"][fleet]["PPO"]
         assert ppo["episodes"] == 2 and ppo["arrivals"] > 40_000
         # one entry per training seed, and the pooled figure is their mean (equal episodes per seed)

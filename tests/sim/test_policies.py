@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 
 import numpy as np
@@ -19,6 +20,7 @@ from sim.policies.maxweight import MaxWeight
 from sim.policies.nopolicy import NoRebalancing
 from sim.policies.proportional import Proportional
 from sim.policies.costsensitive import desired_vehicles
+from sim.policies.fluidlp import FluidLP, target_shares
 from sim.runner import run_episodes
 from tests.scenarios import draw_post_matching, line_scenario, random_scenario
 from tests import params as P
@@ -207,6 +209,89 @@ def test_the_sparser_program_costs_the_same_where_travel_times_are_a_metric(n, s
         np.maximum(vd - balance(sparse), 0).sum() == np.maximum(vd - balance(full), 0).sum())
 
 
+# ----------------------------------------------------------------------- FluidLP
+def two_zone(lam01: float, lam10: float, fleet: int = 0):
+    """Two zones 100 s apart with the given rates 0 -> 1 and 1 -> 0."""
+    sc = line_scenario([[0, 100], [100, 0]], fleet=fleet)
+    lam = np.array([[0.0, lam01], [lam10, 0.0]])
+    return dataclasses.replace(sc, lam=lam)
+
+
+def test_fluidlp_target_shares_by_hand():
+    lam = np.array([[0.0, 0.3], [0.1, 0.0]])  # zone 0 sends 0.3/s, zone 1 0.1/s
+    np.testing.assert_allclose(target_shares(lam, np.ones((2, 2)), "arrivals"), [0.75, 0.25])
+    np.testing.assert_allclose(target_shares(lam, np.ones((2, 2)), "even"), [0.5, 0.5])
+    # the fluid optimum sends 0.2/s empty from 1 to 0 (1 gains 0.3, loses 0.1): departures 0.3 and 0.3
+    np.testing.assert_allclose(target_shares(lam, np.ones((2, 2)), "fluid"), [0.5, 0.5])
+
+
+def test_fluidlp_two_zones_by_hand():
+    pol = FluidLP(two_zone(0.3, 0.1), P.policy_config())
+    # supply 0 + 0 - 0 = 0 at zone 0 and 8 at zone 1; E = 8 -> targets floor(0.75 * 8) = 6, floor(0.25 * 8) = 2
+    assert nonzero(pol.decide(decision([0, 0], [0, 8]))) == {(1, 0): 6}
+    # zone 0's two waiting passengers count against it: supply -2 and 8, E = 6 -> targets 4 and 1
+    assert nonzero(pol.decide(decision([2, 0], [0, 8]))) == {(1, 0): 6}
+    # a vehicle due at zone 0 within the next interval counts as its supply: -1 and 8, E = 7 -> 5 and 1
+    d = decision([2, 0], [0, 8], due=[[1, 0], [0, 0], [0, 0]])
+    assert nonzero(pol.decide(d)) == {(1, 0): 6}
+    # ... one due later does not: supply -2 and 8 again
+    late = decision([2, 0], [0, 8], due=[[0, 0], [1, 0], [0, 0]])
+    assert nonzero(pol.decide(late)) == {(1, 0): 6}
+    # at its targets already: nothing to solve
+    assert pol.decide(decision([0, 0], [6, 2])).sum() == 0 and pol.counts["trivial"] == 1
+
+
+def test_fluidlp_three_zones_by_hand():
+    # zones 0 - 1 - 2 on a line (10 s hops, 0 -> 2 20 s), demand only out of zone 2 (to 0 and 1, equally)
+    sc = line(10, n=3)
+    lam = np.zeros((3, 3))
+    lam[2, 0] = lam[2, 1] = 0.05
+    pol = FluidLP(dataclasses.replace(sc, lam=lam), P.policy_config())
+    # supplies 4, 2, 0 with nobody waiting: E = 6, every vehicle's target is zone 2 (share 1):
+    # the cheapest plan sends zone 1's two (20 s) and zone 0's four (80 s)
+    assert nonzero(pol.decide(decision([0, 0, 0], [4, 2, 0]))) == {(0, 2): 4, (1, 2): 2}
+    # more waiting than vehicles (E = 6 - 9 < 0): targets 0; the idle go to the queue nearest first
+    # (zone 2 is short by 9 and only six can come)
+    y = pol.decide(decision([0, 0, 9], [4, 2, 0]))
+    assert nonzero(y) == {(0, 2): 4, (1, 2): 2} and pol.counts["shortfall"] == 1
+
+
+def test_fluidlp_uses_each_time_bins_shares():
+    sc = two_zone(0.3, 0.1)
+    binned = dataclasses.replace(sc, bins=((0, 100), (100, 200)),
+                                 bin_lam=np.stack([sc.lam, sc.lam[::-1, ::-1]]))
+    pol = FluidLP(binned, P.policy_config())
+    early = decision([0, 0], [0, 8])
+    late = Decision(t=150, p=early.p, v=early.v, in_transit=early.in_transit, due=early.due, fleet=0)
+    assert nonzero(pol.decide(early)) == {(1, 0): 6}
+    assert nonzero(pol.decide(late)) == {(1, 0): 2}  # the second bin's shares are 0.25 and 0.75
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 10_000))
+def test_fluidlp_is_optimal_against_brute_force_where_travel_times_are_a_metric(seed):
+    rng = np.random.default_rng(seed)
+    xy = rng.integers(0, 40, size=(3, 2))
+    tt = np.abs(xy[:, None, :] - xy[None, :, :]).sum(axis=2) + 1
+    np.fill_diagonal(tt, 0)
+    sc = line_scenario(tt.tolist(), fleet=0)
+    pol = FluidLP(dataclasses.replace(sc, lam=rng.uniform(0, 1, (3, 3)) * (1 - np.eye(3))), P.policy_config())
+    idle = rng.integers(0, 4, 3)
+    due = np.zeros((3, 3), np.int64)
+    due[0] = rng.integers(0, 3, 3)
+    p = np.where(idle == 0, rng.integers(0, 4, 3), 0)
+    d = decision(p, idle, due=due)
+    supply, target = pol.targets(d)
+    np.testing.assert_array_equal(supply, idle + due[0] - p)
+    assert target.sum() <= max(supply.sum(), 0) and (target >= 0).all()
+    y = pol.decide(d)
+    assert (y >= 0).all() and (y.sum(axis=1) <= idle).all() and (np.diag(y) == 0).all()
+    best = _brute_force(tt, idle, supply, target)
+    if best is not None:  # feasible: the plan meets every target at the least cost
+        assert (supply + y.sum(axis=0) - y.sum(axis=1) >= target).all()
+        assert int((tt * y).sum()) == best
+
+
 # ---------------------------------------------------------------------- all
 @st.composite
 def states(draw):
@@ -227,7 +312,7 @@ def test_no_policy_ever_breaks_the_constraint(state):
         assert y.shape == (sc.n, sc.n) and y.dtype == np.int64, name
         assert (y >= 0).all() and (np.diag(y) == 0).all(), name
         assert (y.sum(axis=1) <= d.v).all(), name
-        if name != "CostSensitive":  # the neighbourhood policies send only within Neighbor(i)
+        if make_policy(name, sc, P.policy_config(neighbors=k)).uses_neighbors:  # only within Neighbor(i)
             nbr = sc.neighbors(k)
             for i, j in zip(*np.nonzero(y)):
                 assert j in nbr[i] or i in nbr[j], name
