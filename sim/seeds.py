@@ -19,7 +19,10 @@ their library is rliable), :func:`across_seeds` reports, per metric:
   averaged over seeds;
 * ``vs_baseline``: the paired difference X[s, e] - Y[e] (the same passengers), its mean and its
   two-way bootstrap interval; an interval below 0 says the policy beats the baseline across
-  training seeds and passengers.
+  training seeds and passengers;
+* ``vs_policies``: the same paired difference against every other untrained policy of the
+  evaluation, by name (the baseline among them), with ``beats`` as ``beats_baseline`` says: the
+  learned policy against the strongest benchmark, not only against the paper's.
 
 The intervals are percentile intervals from ``scipy.stats.bootstrap`` (:data:`RESAMPLES`
 resamples, a fixed generator: the same inputs give the same bytes). The percentile method
@@ -88,9 +91,22 @@ def prob_improvement(x: np.ndarray, y: np.ndarray) -> float:
     return metric(np.mean(per_seed))
 
 
-def across_seeds(x: dict[str, np.ndarray], y: dict[str, np.ndarray] | None, seeds: list[int]) -> dict:
+def paired(x: dict[str, np.ndarray], y: dict[str, np.ndarray]) -> dict:
+    """``{key: {"mean", "ci95"}}`` of X[s, e] - Y[e] for each of :data:`KEYS`, and ``beats``: whether the
+    intervals of total wait and EVMT lie below 0."""
+    out: dict = {}
+    for key in KEYS:
+        d = np.asarray(x[key], float) - np.asarray(y[key], float)[None, :]
+        out[key] = {"mean": metric(d.mean()), "ci95": ci_seeds_episodes(d)}
+    below = [(out[k]["ci95"] or [0.0, 0.0])[1] < 0 for k in ("total_wait_min", "evmt_miles")]
+    out["beats"] = {"total_wait_min": below[0], "evmt_miles": below[1], "both": all(below)}
+    return out
+
+
+def across_seeds(x: dict[str, np.ndarray], y: dict[str, np.ndarray] | None, seeds: list[int],
+                 others: dict[str, dict[str, np.ndarray]] | None = None) -> dict:
     """The statistics of the module docstring for ``x[key]`` (seeds x episodes) against the baseline
-    ``y[key]`` (episodes; None without a baseline)."""
+    ``y[key]`` (episodes; None without a baseline) and against each of ``others`` (name: its episodes)."""
     out: dict = {"seeds": list(seeds), "episodes": int(next(iter(x.values())).shape[1]),
                  "mean": {}, "ci95_seeds": {}, "ci95_seeds_episodes": {}, "iqm": {}}
     if y is not None:
@@ -109,4 +125,6 @@ def across_seeds(x: dict[str, np.ndarray], y: dict[str, np.ndarray] | None, seed
     if y is not None:
         below = [(out["vs_baseline"][k]["ci95"] or [0.0, 0.0])[1] < 0 for k in ("total_wait_min", "evmt_miles")]
         out["beats_baseline"] = {"total_wait_min": below[0], "evmt_miles": below[1], "both": all(below)}
+    if others:
+        out["vs_policies"] = {name: paired(x, cols) for name, cols in others.items()}
     return out

@@ -96,7 +96,7 @@ def run_block(run: Run, base: Run | None) -> tuple[dict, dict[str, np.ndarray]]:
     return m, cols
 
 
-def seeded_block(runs: list[Run], base: Run | None, base_cols: dict | None) -> dict:
+def seeded_block(runs: list[Run], base: Run | None, base_cols: dict | None, others: dict | None = None) -> dict:
     """A learned policy trained on several seeds: the pooled block, ``seeds`` and ``across_seeds``.
 
     The pooled values are means over seeds and episodes, their ci95 the two-way bootstrap interval
@@ -108,7 +108,8 @@ def seeded_block(runs: list[Run], base: Run | None, base_cols: dict | None) -> d
     stacked = {key: np.stack([cols[key] for _, _, cols in per_seed]) for key in per_seed[0][2]}
     seeds = [{"seed": seed, **pm} for seed, pm, _ in per_seed]
     if len(runs) == 1:  # one seed: its own block (t-intervals across episodes), and the same lists
-        return {**per_seed[0][1], "seeds": seeds, "across_seeds": across_seeds(stacked, base_cols, [runs[0].seed])}
+        return {**per_seed[0][1], "seeds": seeds,
+                "across_seeds": across_seeds(stacked, base_cols, [runs[0].seed], others)}
     m: dict = _means(stacked)
     m["episodes"] = len(runs[0].results)
     m["ci95"] = {key: (ci_seeds_episodes(x) if np.isfinite(x).all() else None) for key, x in stacked.items()}
@@ -119,7 +120,7 @@ def seeded_block(runs: list[Run], base: Run | None, base_cols: dict | None) -> d
         m["paper_episode"] = {k: (None if any(p[k] is None for p in papers) else metric(np.mean([p[k] for p in papers])))
                               for k in papers[0]}
     m["seeds"] = seeds
-    m["across_seeds"] = across_seeds(stacked, base_cols, [seed for seed, _, _ in per_seed])
+    m["across_seeds"] = across_seeds(stacked, base_cols, [seed for seed, _, _ in per_seed], others)
     return m
 
 
@@ -130,11 +131,13 @@ def metrics(runs: list[Run], settings: dict) -> dict:
         group = [r for r in runs if r.fleet == fleet]
         base = next((r for r in group if r.policy == BASELINE and r.seed is None), None)
         base_cols = per_episode(base, base) if base is not None else None
+        # every untrained policy's episodes, for the learned policies' paired differences against each
+        others = {r.policy: per_episode(r, base) for r in group if r.seed is None}
         entry = {}
         for name in dict.fromkeys(r.policy for r in group):
             of_name = [r for r in group if r.policy == name]
             entry[name] = run_block(of_name[0], base)[0] if of_name[0].seed is None else \
-                seeded_block(of_name, base, base_cols)
+                seeded_block(of_name, base, base_cols, others)
         out["fleets"][str(fleet)] = entry
     out["settings"] = settings
     return out

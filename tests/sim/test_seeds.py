@@ -47,6 +47,20 @@ def test_a_policy_worse_than_the_baseline_is_not_said_to_beat_it():
     assert out["prob_improvement"]["evmt_miles"] == 0.0
 
 
+def test_paired_differences_against_each_benchmark():
+    x = np.array([[11.0, 12.0, 13.0], [12.0, 12.5, 14.0]])
+    weak, strong = np.array([20.0, 21.0, 22.0]), np.array([1.0, 2.0, 3.0])
+    out = seeds.across_seeds({k: x for k in seeds.KEYS}, {k: weak for k in seeds.KEYS}, [0, 1],
+                             {"Weak": {k: weak for k in seeds.KEYS}, "Strong": {k: strong for k in seeds.KEYS}})
+    vs = out["vs_policies"]
+    # by hand: the mean of x is 74.5 / 6; the differences' means are that less 21 and less 2
+    assert vs["Weak"]["total_wait_min"]["mean"] == pytest.approx(74.5 / 6 - 21.0)
+    assert vs["Strong"]["evmt_miles"]["mean"] == pytest.approx(74.5 / 6 - 2.0)
+    assert vs["Weak"]["beats"]["both"] is True and vs["Strong"]["beats"]["both"] is False
+    assert vs["Strong"]["total_wait_min"]["ci95"][0] > 0  # worse than the strong one on every pair
+    assert vs["Weak"]["avg_wait_min"] == out["vs_baseline"]["avg_wait_min"]  # the baseline, computed alike
+
+
 def test_intervals_with_one_seed_and_with_constant_scores():
     assert seeds.ci_seeds(np.array([[1.0, 2.0, 3.0]])) is None  # one training run says nothing about another
     assert seeds.ci_seeds(np.array([[1.0, 3.0], [2.0, 2.0]])) == [2.0, 2.0]  # equal seed means: no spread
