@@ -347,6 +347,7 @@ stages:
       - sim/episode.py
       - sim/evaluate.py
       - sim/evaluation/__init__.py
+      - sim/evaluation/across_seeds.py
       - sim/evaluation/metrics.py
       - sim/evaluation/running.py
       - sim/fanout.py
@@ -419,6 +420,7 @@ stages:
       - sim/env.py
       - sim/episode.py
       - sim/evaluation/__init__.py
+      - sim/evaluation/across_seeds.py
       - sim/evaluation/metrics.py
       - sim/evaluation/running.py
       - sim/fanout.py

@@ -237,7 +237,7 @@ def verdict(fleet_metrics: dict, episodes: list[dict], fleet: int) -> dict | Non
     ``separate``: the two policies' intervals do not overlap; ``paired``: the interval
     of the difference PPO - MaxWeight on the same passengers lies below zero (the sharper
     test). With several training seeds both use the across-seed figures of ``across_seeds``
-    (:mod:`sim.seeds`): PPO's interval is the two-way bootstrap over seeds and episodes, and the
+    (:mod:`sim.evaluation.across_seeds`): PPO's interval is the two-way bootstrap over seeds and episodes, and the
     difference's interval resamples seeds and episodes, so the claim is about the method, not
     about one trained policy.
     """

@@ -16,7 +16,7 @@ Files (:data:`NAMES`), replaced together as one set:
   any), ``paper_episode`` (the paper's own test episode: :func:`paper_episode_keys`) and, with time
   bins, ``by_bin``. A learned policy's block is pooled over its training seeds (ci95: the two-way
   bootstrap over seeds and episodes) and adds ``seeds`` (one block per seed, with ``seed``) and
-  ``across_seeds`` (:mod:`sim.seeds`; its ``vs_policies`` pairs it with every benchmark). ``settings`` holds the run's settings, among them
+  ``across_seeds`` (:mod:`sim.evaluation.across_seeds`; its ``vs_policies`` pairs it with every benchmark). ``settings`` holds the run's settings, among them
   ``fluid_bound`` (the demand's fluid bound, :mod:`sim.fluid`) and the model's ``distance``.
 * ``summary.json``: the DVC metric, per fleet and policy the :attr:`Metric.summary` metrics.
 * ``episodes.csv``: one row per fleet, policy, training seed (empty for a benchmark) and episode, the

@@ -6,7 +6,7 @@ arrivals, as in the paper (cost of waiting = average wait x passengers). The rel
 per-episode ratios to MaxWeight on the same passengers, then averaged (None without MaxWeight, or
 where MaxWeight has no EVMT). ``ci95`` is the t-interval of the mean across episodes (None for one
 episode); a learned policy trained on several seeds gets the two-way bootstrap interval over seeds and
-episodes, its per-seed blocks and the statistics across seeds (:mod:`sim.seeds`).
+episodes, its per-seed blocks and the statistics across seeds (:mod:`sim.evaluation.across_seeds`).
 """
 
 from __future__ import annotations
@@ -100,9 +100,9 @@ def seeded_block(runs: list[Run], base: Run | None, base_cols: dict | None, othe
     """A learned policy trained on several seeds: the pooled block, ``seeds`` and ``across_seeds``.
 
     The pooled values are means over seeds and episodes, their ci95 the two-way bootstrap interval
-    over seeds and episodes (:mod:`sim.seeds`); ``paper_episode`` is the mean over seeds.
+    over seeds and episodes (:mod:`sim.evaluation.across_seeds`); ``paper_episode`` is the mean over seeds.
     """
-    from sim.seeds import across_seeds, ci_seeds_episodes
+    from sim.evaluation.across_seeds import across_seeds, ci_seeds_episodes
 
     per_seed = [(run.seed, *run_block(run, base)) for run in runs]
     stacked = {key: np.stack([cols[key] for _, _, cols in per_seed]) for key in per_seed[0][2]}

@@ -1,4 +1,4 @@
-"""Across-seed statistics (sim/seeds.py): known answers by hand, and properties of the intervals."""
+"""Across-seed statistics (sim/evaluation/across_seeds.py): known answers by hand, and properties of the intervals."""
 
 from __future__ import annotations
 
@@ -7,12 +7,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sim import seeds
+from sim.evaluation import across_seeds as seeds
+from sim.seeds import training_seeds
 
 
 def test_training_seeds_start_at_the_top_level_seed():
-    assert seeds.training_seeds(0, 3) == [0, 1, 2]
-    assert seeds.training_seeds(7, 1) == [7]
+    assert training_seeds(0, 3) == [0, 1, 2]
+    assert training_seeds(7, 1) == [7]
 
 
 def test_probability_of_improvement_known_answers():
