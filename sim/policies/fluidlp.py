@@ -29,7 +29,8 @@ Our reading.
   (``python benchmarks/fluidlp_targets.py``; the figures are in docs/results.md).
 * The program is :mod:`sim.policies.transport`'s, over the pairs from stations above their target to
   stations below it (exact wherever travel times obey the triangle inequality), with no time limit:
-  it has at most n^2 / 4 columns and solves in milliseconds at 64 zones (benchmarks/bench_sim.py).
+  it has at most n^2 / 4 columns and solves in milliseconds at 64 zones (benchmarks/bench_sim.py),
+  faster without HiGHS's presolve.
 """
 
 from __future__ import annotations
@@ -68,6 +69,7 @@ class FluidLP(TargetLP):
     due_intervals = 1  # v_i counts the vehicles due within one interval (module docstring)
     pairs_mode = "surplus_to_short"
     time_limit_s = None
+    presolve = False
 
     def __init__(self, scenario: Scenario, config: PolicyConfig):
         super().__init__(scenario, config)

@@ -49,6 +49,7 @@ counters are reported per run.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 from scipy.optimize import Bounds, LinearConstraint, milp
@@ -90,6 +91,9 @@ class TargetLP(Policy):
     """A policy that solves the module's program every decision; subclasses define :meth:`targets`."""
 
     uses_neighbors = False  # the program is over the complete graph
+    #: HiGHS's presolve: on a transportation problem of a few hundred columns it costs more than it saves
+    #: (benchmarks/bench_sim.py); a subclass may turn it off.
+    presolve: ClassVar[bool] = True
 
     def __init__(self, scenario: Scenario, config: PolicyConfig):
         super().__init__(scenario, config)
@@ -147,11 +151,14 @@ class TargetLP(Policy):
 
     def _program(self, idle, supply, target, short) -> _Program:
         n = self.n
-        pairs = self._pairs[idle[self._pairs[:, 0]] > 0]  # only idle vehicles can leave
         if self.pairs_mode == "surplus_to_short":
-            pairs = pairs[(supply[pairs[:, 0]] > target[pairs[:, 0]]) & np.isin(pairs[:, 1], short)]
-        I, J = pairs[:, 0], pairs[:, 1]
-        nv, ns = len(pairs), len(short)
+            # Every (surplus station with idle vehicles, short station) pair, in the order of the full list.
+            src = np.flatnonzero((idle > 0) & (supply > target))
+            I, J = np.repeat(src, len(short)), np.tile(short, len(src))
+        else:
+            pairs = self._pairs[idle[self._pairs[:, 0]] > 0]  # only idle vehicles can leave
+            I, J = pairs[:, 0], pairs[:, 1]
+        nv, ns = len(I), len(short)
         penalty = float(self.tt.max()) * (float(idle.sum()) + 1.0)
         # Costs are integers; adding eps_ij < 1 / (sum idle + 1) per vehicle changes a plan's cost by
         # less than 1, so it only breaks ties between equally cheap plans (and does so generically).
@@ -177,6 +184,8 @@ class TargetLP(Policy):
         cons = LinearConstraint(A, np.concatenate([p.lb for p in progs]), np.concatenate([p.ub for p in progs]))
         c = np.concatenate([p.c for p in progs])
         options = {} if self.time_limit_s is None else {"time_limit": float(self.time_limit_s)}
+        if not self.presolve:
+            options["presolve"] = False
         res = milp(c, constraints=cons, bounds=Bounds(0, np.inf),
                    integrality=np.ones(len(c)) if integral else None, options=options)
         parts = None if res.x is None else [res.x[col0[q]:col0[q + 1]] for q in range(len(progs))]
