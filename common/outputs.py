@@ -154,6 +154,13 @@ def _write_journal(journal: Path, pairs: list[tuple[Path, Path]]) -> None:
     os.replace(tmp, journal)
 
 
+def move_into(src: Path, tmp: Path) -> None:
+    """Move a finished folder ``src`` onto the temporary path ``tmp`` that :func:`atomic_outputs` yielded,
+    so that it is swapped in with the rest of the set."""
+    _remove(tmp)
+    os.replace(src, tmp)
+
+
 @contextlib.contextmanager
 def atomic_outputs(*paths: str | Path) -> Iterator[list[Path]]:
     """Yield temporary paths for ``paths``; move them all into place, as one unit, on success.

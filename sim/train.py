@@ -52,14 +52,38 @@ def check_jobs(jobs: list[Job]) -> None:
             prepare_outputs(job.live)
 
 
+def work_dir(out: Path, digest: str) -> Path:
+    """Where a run of new settings trains until it has finished: a sibling of its folder keyed by the
+    settings' digest, so that a killed run resumes there and the previous run's files stay whole."""
+    return out.with_name(f".{out.name}.run-{digest}")
+
+
+def _trained_here(out: Path, digest: str) -> bool:
+    """Whether ``out`` already holds a run of these settings (finished or not: it resumes in place)."""
+    from common.errors import UserError
+    from sim.ppo.checkpoint import settings_digest
+
+    config = out / contract.CONFIG
+    try:
+        return config.is_file() and settings_digest(contract.read_config(config)) == digest
+    except UserError:  # settings of another layout: not these, and replaced when this run finishes
+        return False
+
+
 def train_one(job: Job, _shared=None) -> dict:
     """Train one job in this process (a Ray task, or a call), logging with DVCLive when it has a log.
 
-    The log is written into a temporary folder and swapped in whole at the end
-    (:func:`common.outputs.atomic_outputs`): a run that fails or is killed leaves the previous log as
-    it was; a resumed run rewrites the log from the checkpoint's history.
+    A run whose folder holds the same settings resumes there (a finished one trains nothing). A run of
+    new settings trains in :func:`work_dir`; the folder and the log are replaced together, as one set
+    (:func:`common.outputs.atomic_outputs`), only when it has finished: a run that fails or is killed
+    leaves the previous policy, checkpoint, settings, summary and log as they were, and its next start
+    resumes from the work folder's checkpoint. A resumed run rewrites the log from the checkpoint's history.
     """
-    from common.outputs import atomic_outputs
+    import contextlib
+
+    import shutil
+
+    from common.outputs import atomic_outputs, move_into
     from sim.policies import PolicyConfig
     from sim.policies.maxweight import MaxWeight
     from sim.ppo.algorithm import train
@@ -68,28 +92,36 @@ def train_one(job: Job, _shared=None) -> dict:
     scenario = _setup(job)
     out = Path(job.out)
     init = load_init(Path(job.init), scenario)[1] if job.init else None
-    settings, _digest = run_settings(scenario, job.spec, job.config, job.seed, init)
-    out.mkdir(parents=True, exist_ok=True)
-    contract.write_config(out / contract.CONFIG, settings)
+    settings, digest = run_settings(scenario, job.spec, job.config, job.seed, init)
+    in_place = _trained_here(out, digest)
+    work = out if in_place else work_dir(out, digest)
+    work.mkdir(parents=True, exist_ok=True)
+    contract.write_config(work / contract.CONFIG, settings)
     t0 = time.perf_counter()
     baseline = MaxWeight(scenario, PolicyConfig(sim=job.sim))
 
     def run(live) -> dict:
-        return train(scenario, job.spec, job.config, out, job.seed, baseline_policy=baseline,
+        return train(scenario, job.spec, job.config, work, job.seed, baseline_policy=baseline,
                      init=Path(job.init) if job.init else None, live=live,
                      log=lambda m: print(f"{job.tag}: {m}", file=sys.stderr, flush=True))
 
-    if job.live:
-        from dvclive import Live
+    targets = ([job.live] if job.live else []) + ([] if in_place else [out])
+    with (atomic_outputs(*targets) if targets else contextlib.nullcontext([])) as temps:
+        live = None
+        if job.live:
+            from dvclive import Live
 
-        with atomic_outputs(job.live) as (tmp,):
-            live = Live(str(tmp), resume=False, dvcyaml=None, save_dvc_exp=False, report=None)
+            live = Live(str(temps[0]), resume=False, dvcyaml=None, save_dvc_exp=False, report=None)
             live.log_params({"profile": job.profile, **settings["config"], **settings["spec"], "seed": job.seed,
                              "fleet": scenario.fleet})
-            summary = run(live)
+        summary = run(live)
+        if live is not None:
             live.end()
-    else:
-        summary = run(None)
+        if not in_place:
+            move_into(work, temps[-1])
+    # Partial runs of this seed under settings since abandoned can never be swapped in now.
+    for stale in out.parent.glob(f".{out.name}.run-*"):
+        shutil.rmtree(stale, ignore_errors=True)
     summary["wall_s"] = time.perf_counter() - t0
     summary["job"] = {"fleet": job.fleet, "alpha": job.alpha, "seed": job.seed}
     return summary

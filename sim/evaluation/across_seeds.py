@@ -72,10 +72,12 @@ def ci_seeds_episodes(x: np.ndarray) -> list[float] | None:
     if s == 1 or e == 1:  # one training run (or one episode): only the other axis can be resampled
         return _interval(stats.bootstrap((x.ravel(),), np.mean, **common))
 
-    def grand_mean(si, ei):
-        return x[np.ix_(si.astype(np.intp), ei.astype(np.intp))].mean()
+    def grand_mean(si, ei, axis=-1):
+        # Resampled seed and episode indices, a batch of resamples at once: the mean of each S x E block.
+        si, ei = si.astype(np.intp), ei.astype(np.intp)
+        return x[si[..., :, None], ei[..., None, :]].mean(axis=(-2, -1))
 
-    res = stats.bootstrap((np.arange(s), np.arange(e)), grand_mean, paired=False, vectorized=False, **common)
+    res = stats.bootstrap((np.arange(s), np.arange(e)), grand_mean, paired=False, vectorized=True, **common)
     return _interval(res)
 
 

@@ -40,7 +40,20 @@ class PPO(Policy):
     def __init__(self, scenario, config: PolicyConfig):
         if config.seed is None:
             raise UserError("PPO: which training seed's policy to load is not given (PolicyConfig.seed)")
-        self._load(policy_path(config.models_dir, scenario.fleet, config.seed), scenario)
+        path = policy_path(config.models_dir, scenario.fleet, config.seed)
+        self._load(path, scenario)
+        self._check_trained_for(path, scenario)
+
+    def _check_trained_for(self, path: Path, scenario) -> None:
+        """The evaluation's policy of a fleet must have been trained at that fleet, on this demand model."""
+        from sim.ppo.checkpoint import scenario_digest
+
+        if self.settings["fleet"] != scenario.fleet:
+            raise UserError(f"{path}: trained at fleet {self.settings['fleet']}, not {scenario.fleet} "
+                            f"(retrain it: dvc repro train)")
+        if self.settings["scenario"] != scenario_digest(scenario):
+            raise UserError(f"{path}: trained on another demand model or network than this evaluation's "
+                            f"(retrain it: dvc repro train)")
 
     @classmethod
     def load(cls, path: str | Path, scenario) -> PPO:
@@ -69,6 +82,7 @@ class PPO(Policy):
             raise UserError(f"{path}: a policy file of format {blob.get('format')}, this version reads format "
                             f"{POLICY_FORMAT}: retrain it (dvc repro train)")
         settings = json.loads(blob["settings"])
+        self.settings = settings
         if list(settings["zones"]) != list(scenario.zone_ids):
             raise UserError(f"{path}: trained on zones {settings['zones']}, not this scenario's zones")
         spec, cfg = settings["spec"], settings["config"]

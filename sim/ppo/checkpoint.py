@@ -52,7 +52,12 @@ def run_settings(scenario, spec, config, seed: int, init: dict | None = None) ->
 
         settings["bins"] = [[int(a), int(b)] for a, b in scenario.bins]
         settings["obs_dim"] = scenario.n * (3 + spec.obs_due_intervals) + TIME_FEATURES
-    return settings, hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:16]
+    return settings, settings_digest(settings)
+
+
+def settings_digest(settings: dict) -> str:
+    """The digest of a run's settings (what ``config.json`` records)."""
+    return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def save(path: Path, obj: dict) -> None:

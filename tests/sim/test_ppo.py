@@ -155,36 +155,60 @@ def test_a_resumed_run_rewrites_its_whole_log_from_the_checkpoint(tmp_path, scen
 
 
 @pytest.mark.slow
-def test_train_stage_resumes_after_sigkill(tmp_path, scenario):
-    """Kill ``python -m sim.train`` with SIGKILL after its first checkpoint; the rerun resumes and ends as if uninterrupted."""
+def test_train_stage_resumes_after_sigkill_and_keeps_the_previous_run_until_it_finishes(tmp_path, scenario):
+    """A finished run of other settings is in place; ``python -m sim.train`` with new settings is killed with
+    SIGKILL after its first checkpoint. The previous run's files are untouched, the rerun resumes from the new
+    run's own checkpoint, and the folder then holds the new run, as if uninterrupted."""
+    import hashlib
+
     model = write_model_dir(scenario, tmp_path / "model")
-    P.write(tmp_path, {"eval.fleets": [scenario.fleet], "sim.horizon_s": SPEC.horizon_s, "sim.neighbors": SPEC.neighbors,
-                       "sim.obs_due_intervals": SPEC.obs_due_intervals, "sim.dispatch_ratio": SPEC.dispatch_ratio,
-                       "ppo.profile": "smoke", "ppo.profiles.smoke.iterations": 40, "ppo.profiles.smoke.seeds": 1,
-                       "ray.workers": 1})
+
+    def params(iterations):
+        P.write(tmp_path, {"eval.fleets": [scenario.fleet], "sim.horizon_s": SPEC.horizon_s,
+                           "sim.neighbors": SPEC.neighbors, "sim.obs_due_intervals": SPEC.obs_due_intervals,
+                           "sim.dispatch_ratio": SPEC.dispatch_ratio, "ppo.profile": "smoke",
+                           "ppo.profiles.smoke.iterations": iterations, "ppo.profiles.smoke.seeds": 1, "ray.workers": 1})
 
     def cmd(out):
         return [sys.executable, "-m", "sim.train", "--params", str(tmp_path / "params.yaml"), "--model-dir", str(model),
                 "--out", str(out), "--live-dir", str(tmp_path / f"live_{out.name}")]
 
+    def digests(*folders):
+        return {str(p.relative_to(tmp_path)): hashlib.sha256(p.read_bytes()).hexdigest()
+                for f in folders for p in sorted(f.rglob("*")) if p.is_file()}
+
     env = {**os.environ, "PYTHONPATH": str(REPO)}
-    ckpt = tmp_path / "killed" / f"fleet_{scenario.fleet}" / "seed_0" / "checkpoint.pt"
+    run = tmp_path / "killed" / f"fleet_{scenario.fleet}" / "seed_0"
+    log_dir = tmp_path / "live_killed" / f"fleet_{scenario.fleet}" / "seed_0"
+    params(4)
+    previous = subprocess.run(cmd(tmp_path / "killed"), cwd=REPO, env=env, capture_output=True, text=True)
+    assert previous.returncode == 0, previous.stderr[-2000:]
+    before = digests(run, log_dir)
+    assert json.loads((run / "summary.json").read_text())["state"]["iteration"] == 4
+
+    params(40)
     proc = subprocess.Popen(cmd(tmp_path / "killed"), cwd=REPO, env=env, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
-    while not ckpt.exists() and time.time() < deadline and proc.poll() is None:
+    found = []
+    while not found and time.time() < deadline and proc.poll() is None:
+        found = list(run.parent.glob(".seed_0.run-*/checkpoint.pt"))
         time.sleep(0.05)
-    assert ckpt.exists(), "no checkpoint before the deadline"
+    assert found, "no checkpoint of the new run before the deadline"
     time.sleep(0.3)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    done_before = json.loads(load_checkpoint(ckpt)["state"])["iteration"]
+    done_before = json.loads(load_checkpoint(found[0])["state"])["iteration"]
     assert done_before < 40, "training finished before it could be killed"
+    assert digests(run, log_dir) == before, "the killed run changed the previous run's files"
+
     rerun = subprocess.run(cmd(tmp_path / "killed"), cwd=REPO, env=env, capture_output=True, text=True)
     assert rerun.returncode == 0, rerun.stderr[-2000:]
     assert "resuming from" in rerun.stderr
+    assert not list(run.parent.glob(".seed_0.run-*")), "the finished run's work folder was left behind"
+    assert json.loads((run / "summary.json").read_text())["state"]["iteration"] == 40
     clean = subprocess.run(cmd(tmp_path / "clean"), cwd=REPO, env=env, capture_output=True, text=True)
     assert clean.returncode == 0, clean.stderr[-2000:]
-    wk = weights(tmp_path / "killed" / f"fleet_{scenario.fleet}" / "seed_0" / "checkpoint.pt")
+    wk = weights(run / "checkpoint.pt")
     wc = weights(tmp_path / "clean" / f"fleet_{scenario.fleet}" / "seed_0" / "checkpoint.pt")
     assert all(torch.equal(wk[k], wc[k]) for k in wk)
     # The log of the resumed run is rewritten from the checkpoint's history: every iteration once, in order,
@@ -195,6 +219,23 @@ def test_train_stage_resumes_after_sigkill(tmp_path, scenario):
 
     assert [int(step) for step, _ in log("live_killed")] == list(range(40))
     assert log("live_killed") == log("live_clean")
+
+
+def test_evaluation_refuses_a_policy_trained_at_another_fleet_or_on_another_model(tmp_path, scenario):
+    import shutil
+
+    from common.errors import UserError
+
+    trained = tmp_path / "ppo" / f"fleet_{scenario.fleet}" / "seed_0"
+    train(scenario, SPEC, SMOKE, trained, seed=0, log=lambda m: None)
+    PPO(scenario, P.policy_config(models_dir=tmp_path, seed=0))  # its own fleet and model: loads
+    other = scenario.with_fleet(scenario.fleet + 10)
+    shutil.copytree(trained, tmp_path / "ppo" / f"fleet_{other.fleet}" / "seed_0")
+    with pytest.raises(UserError, match=f"trained at fleet {scenario.fleet}, not {other.fleet}"):
+        PPO(other, P.policy_config(models_dir=tmp_path, seed=0))
+    changed = dataclasses.replace(scenario, lam=scenario.lam * 1.5)
+    with pytest.raises(UserError, match="trained on another demand model"):
+        PPO(changed, P.policy_config(models_dir=tmp_path, seed=0))
 
 
 def test_device_auto_is_the_cpu_without_a_gpu_and_cuda_without_one_is_an_error():
