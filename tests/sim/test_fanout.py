@@ -118,12 +118,14 @@ def test_a_killed_worker_is_retried_and_training_ends_as_if_unbroken(tmp_path):
 
     env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"} | {"PYTHONPATH": str(REPO)}
     killed = tmp_path / "killed"
-    ckpt = killed / "fleet_60" / "seed_1" / "checkpoint.pt"
     proc = subprocess.Popen(cmd(killed, 2), cwd=REPO, env=env, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 180
-    while not ckpt.exists() and time.time() < deadline and proc.poll() is None:
+    found = []  # a new run trains beside its seed's folder until it finishes (sim.train.work_dir)
+    while not found and time.time() < deadline and proc.poll() is None:
+        found = list((killed / "fleet_60").glob(".seed_1.run-*/checkpoint.pt"))
         time.sleep(0.05)
-    assert ckpt.exists(), "no checkpoint before the deadline"
+    assert found, "no checkpoint before the deadline"
+    ckpt = found[0]
     victims = _ray_task_pids(proc.pid)
     assert victims, "no busy Ray worker found"
     for pid in victims:
