@@ -526,6 +526,7 @@ stages:
       - common/params.py
       - common/paths.py
       - common/contracts/__init__.py
+      - common/contracts/curves.py
       - common/contracts/evaluation.py
       - common/contracts/readings.py
       - common/contracts/sweep.py
@@ -554,8 +555,66 @@ stages:
       - reports/results.html:
           cache: false
           persist: true
+      # the training curves of every seed in two tables (common/contracts/curves.py), for the plots below
+      - reports/curves:
+          cache: false
+          persist: true
 
+# `dvc plots show`: one chart per curve, a row per fleet, a line per training seed (the templates
+# .dvc/plots/seeds.json and seeds_log.json, its log-scale twin); each run's own logs stay in dvclive/train/fleet_<m>/seed_<s>/plots/metrics.
 plots:
-  # every (fleet, seed) run's curves: dvclive/train/fleet_<m>/seed_<s>/plots/metrics
-  - dvclive/train:
-      x: step
+  - validation wait:
+      template: seeds_log
+      x: iteration
+      y:
+        reports/curves/validation.tsv: val_avg_wait_min
+      title: Greedy policy on the validation episodes, MaxWeight's level beside it
+      y_label: average wait (min)
+  - validation wait by wall time:
+      template: seeds_log
+      x: elapsed_s
+      y:
+        reports/curves/validation.tsv: val_avg_wait_min
+      title: The same against the training's wall time
+      x_label: training wall time (s)
+      y_label: average wait (min)
+  - validation EVMT:
+      template: seeds
+      x: iteration
+      y:
+        reports/curves/validation.tsv: val_evmt_miles
+      title: Empty vehicle miles on the validation episodes
+      y_label: EVMT per episode (mi)
+  - training reward:
+      template: seeds
+      x: iteration
+      y:
+        reports/curves/training_episode_reward.tsv: episode_reward
+      title: Reward per training episode
+      y_label: reward
+  - training wait:
+      template: seeds_log
+      x: iteration
+      y:
+        reports/curves/training_avg_wait_min.tsv: avg_wait_min
+      title: Average wait in the training episodes (the sampling policy)
+      y_label: average wait (min)
+  - policy loss:
+      template: seeds
+      x: iteration
+      y:
+        reports/curves/training_policy_loss.tsv: policy_loss
+      y_label: clipped surrogate loss
+  - value loss:
+      template: seeds
+      x: iteration
+      y:
+        reports/curves/training_value_loss.tsv: value_loss
+      y_label: value loss
+  - approx KL:
+      template: seeds
+      x: iteration
+      y:
+        reports/curves/training_approx_kl.tsv: approx_kl
+      title: Approximate KL divergence per update
+      y_label: approx KL

@@ -1,5 +1,7 @@
 # Parameters of the pipeline. Each stage reads its own section plus the shared
-# top-level keys; `python -m config` validates this file.
+# top-level keys; `python -m config` validates this file. It is kept in the layout that
+# `dvc exp run -S key=value` writes (lists one item per line, an empty value is null),
+# so that such a run changes the one line of its key.
 seed: 0            # master seed: sample city, tie-breaking jitter, PPO
 alpha: 10.0        # weight of EVMT against passenger queue in the PPO reward
 borough: Manhattan # borough whose zones form the network
@@ -8,41 +10,57 @@ data:
   source: sample   # sample (offline sample city) | tlc (download) | local (files below)
   year: 2019       # the one month's year (2009 to 2100) when months is null
   month: 12        # and its month, 1 to 12
-  months: null     # several months instead of year/month: ["2019-10", "2019-11", "2019-12"] or "2019-10..2019-12"
+  months:          # several months instead of year/month: ["2019-10", "2019-11", "2019-12"] or "2019-10..2019-12"
   sample_rows: 6896317   # rows of each sample city month (the paper's December 2019 has 6,896,317)
   urls:            # http(s) URLs of source tlc; trips is a template that may use {year} and {month}
-    trips: "https://d37ci6vzurychx.cloudfront.net/trip-data/yellow_tripdata_{year:04d}-{month:02d}.parquet"
-    zones: "https://d37ci6vzurychx.cloudfront.net/misc/taxi_zones.zip"
-    lookup: "https://d37ci6vzurychx.cloudfront.net/misc/taxi_zone_lookup.csv"
+    trips: 
+      https://d37ci6vzurychx.cloudfront.net/trip-data/yellow_tripdata_{year:04d}-{month:02d}.parquet
+    zones: https://d37ci6vzurychx.cloudfront.net/misc/taxi_zones.zip
+    lookup: https://d37ci6vzurychx.cloudfront.net/misc/taxi_zone_lookup.csv
   http:
     connect_timeout_s: 10.0   # seconds to connect, > 0
     read_timeout_s: 60.0      # seconds without a byte before an attempt fails, > 0
     retries: 4                # further attempts after a failed one, 0 to 20 (each resumes the partial file)
     backoff_s: 2.0            # wait before retry k: backoff_s * 2**k seconds, >= 0
   local:
-    trips: null    # a TLC yellow trips parquet (with data.months: a list, one per month, in order)
-    zones: null    # a taxi-zone shapefile (.shp) or its zip
-    lookup: null   # the taxi-zone lookup CSV
+    trips:         # a TLC yellow trips parquet (with data.months: a list, one per month, in order)
+    zones:         # a taxi-zone shapefile (.shp) or its zip
+    lookup:        # the taxi-zone lookup CSV
 
 clean:
-  trip_time_s: [60, 7200]          # [min, max] seconds of dropoff - pickup, inclusive
-  distance_mi: [0.1, 20.0]         # [min, max] trip distance in miles, inclusive
-  ratecodes: [1]                   # RatecodeIDs kept (TLC: 1 standard, 2 JFK, 3 Newark, ...)
-  passengers: [1, 6]               # [min, max] passenger count, inclusive
-  mta_tax: [0.5]                   # the values admitted, in dollars
-  improvement_surcharge: [0.3]     # the values admitted, in dollars
-  congestion_surcharge: [2.5]      # the values admitted, in dollars; [0.0, 2.5] also admits trips without it
-  holiday_cutoff: "2019-12-22"     # keep pickups strictly before this date
-  weekdays: [0, 1, 2, 3, 4]        # Monday = 0
-
+  trip_time_s:                     # [min, max] seconds of dropoff - pickup, inclusive
+  - 60
+  - 7200
+  distance_mi:                     # [min, max] trip distance in miles, inclusive
+  - 0.1
+  - 20.0
+  ratecodes:                       # RatecodeIDs kept (TLC: 1 standard, 2 JFK, 3 Newark, ...)
+  - 1
+  passengers:                      # [min, max] passenger count, inclusive
+  - 1
+  - 6
+  mta_tax:                         # the values admitted, in dollars
+  - 0.5
+  improvement_surcharge:           # the values admitted, in dollars
+  - 0.3
+  congestion_surcharge:            # the values admitted, in dollars; [0.0, 2.5] also admits trips without it
+  - 2.5
+  holiday_cutoff: '2019-12-22'     # keep pickups strictly before this date
+  weekdays:                        # Monday = 0
+  - 0
+  - 1
+  - 2
+  - 3
+  - 4
 demand:
   # time-of-day bins [start, end), contiguous; the rates are constant within a bin. Default: the paper's
   # one 8-9 AM bin. Hourly from 06:00 to 22:00: "06:00..22:00/60m" (start..end/step in minutes).
   # clean keeps the pickups of their span (the first start to the last end).
-  bins: [["08:00", "09:00"]]
-
+  bins:
+  - - 08:00
+    - 09:00
 zones:
-  metric_crs: "EPSG:2263"          # planar CRS in which centroids are computed
+  metric_crs: EPSG:2263            # planar CRS in which centroids are computed
 
 fit:
   top_zones: 20                    # the busiest zones the model keeps (2 to 263), or all: the whole connected network
@@ -56,13 +74,15 @@ model:
   travel_time: speed               # speed (distance / speed_mph) | observed (mean trip time)
 
 report:
-  qq_zones: [236, 231, 211]        # the paper's high / medium / low demand examples
-
+  qq_zones:                        # the paper's high / medium / low demand examples
+  - 236
+  - 231
+  - 211
 sim:
   horizon_s: 36000                 # T: a 10-hour episode in 1-second steps
   rebalance_interval: 100          # Delta: seconds between rebalancing decisions (360 per episode)
   neighbors: min(30, n-1)          # k of Neighbor(i), nearest by travel time: the authors' 30, capped at n - 1; all = n - 1 (see sim/policies)
-  dispatch_ratio: {"1000": 0.5, "600": 1.0, default: 0.5}  # dpr: share of a node's idle vehicles one RL action sends; per fleet (keys quoted; default: the others), or one number
+  dispatch_ratio: {'1000': 0.5, '600': 1.0, default: 0.5}  # dpr: share of a node's idle vehicles one RL action sends; per fleet (keys quoted; default: the others), or one number
   obs_due_intervals: 3             # K: observation shows vehicles due in each of the next K intervals
   backpressure_scale_miles: 0.25   # beta (miles) of BackPressure's score f (sim/policies/backpressure.py)
   backpressure_pull: all_before    # waiting (nodes with waiting passengers) | all | all_before (every node)
@@ -71,7 +91,7 @@ sim:
   costsensitive_lookahead_intervals: 1  # H: CostSensitive's v_i = idle + vehicles due within H intervals
   costsensitive_pairs: all         # all (the paper's complete graph) | surplus_to_short (sparser: for large networks)
   invalid_action: raise            # raise | clip: a decision with sum_j y_ij > v_i is a policy bug
-  patience_s: null                 # mean (s) of an exponential patience: unserved riders leave when it runs out; null: never (the paper)
+  patience_s:                      # mean (s) of an exponential patience: unserved riders leave when it runs out; null: never (the paper)
 
 reward:                            # units of the PPO reward -sum p - alpha * EVMT (see sim/objective.py)
   evmt_unit: max_row_sum           # max_row_sum (the authors': EVMT / largest row sum of d) | miles (the paper's)
@@ -81,13 +101,22 @@ reward:                            # units of the PPO reward -sum p - alpha * EV
 eval:
   episodes: 10                     # test episodes per policy and fleet (seeds eval.seed, episode 0..N-1)
   seed: 0                          # seed of the test episodes
-  fleets: [1000, 600]              # vehicles, or "<f>x": f times the fluid bound, rounded up (sim/fleets.py)
-  policies: [PPO, MaxWeight, BackPressure, Proportional, CostSensitive, FluidLP, None]  # names in sim/policies' registry
+  fleets:                          # vehicles, or "<f>x": f times the fluid bound, rounded up (sim/fleets.py)
+  - 1000
+  - 600
+  policies:                        # names in sim/policies' registry
+  - PPO
+  - MaxWeight
+  - BackPressure
+  - Proportional
+  - CostSensitive
+  - FluidLP
+  - None
   arrivals: poisson                # poisson (drawn from the model) | replay (the held-out weekdays' recorded trips, sim/replay.py)
   replay_trip_time: model          # with replay: model (passengers ride t_ij = d_ij / speed) | recorded (their recorded trip times)
 
 ppo:                               # PPO (sim/ppo); `python -m config --resolved` prints every training job's settings
-  profile: null                    # null: the values below | paper | smoke: the set of ppo.profiles that replaces the keys it lists
+  profile:                         # null: the values below | paper | smoke: the set of ppo.profiles that replaces the keys it lists
   iterations: 800                  # per train-stage policy: one number, or one per number of vehicles ({"600": 400, default: 800})
   episodes_per_iteration: 8        # whole episodes of sim.horizon_s per iteration
   epochs: 2                        # passes over each iteration's transitions
@@ -114,8 +143,14 @@ ppo:                               # PPO (sim/ppo); `python -m config --resolved
   seeds: 3                         # training seeds per fleet (seed, seed + 1, ...)
   device: auto                     # gradient steps on cuda when PyTorch sees a GPU, else cpu
   sweep:                           # the paper's trade-off: one PPO policy per alpha at one fleet size
-    alphas: [0.01, 0.1, 1, 10, 100, 1000]  # distinct, >= 0 (the paper's Table 1's)
-    fleet: null                    # null: the first of eval.fleets (vehicles, or e.g. "1.25x")
+    alphas:                        # distinct, >= 0 (the paper's Table 1's)
+    - 0.01
+    - 0.1
+    - 1
+    - 10
+    - 100
+    - 1000
+    fleet:                         # null: the first of eval.fleets (vehicles, or e.g. "1.25x")
     warm_start: below              # below (alphas under alpha fine-tune the train stage's policy; alpha is it) | all | none (all from scratch, the paper's way)
     iterations: 250                # of a policy from scratch
     warm_iterations: 100           # of a fine-tuning
@@ -141,4 +176,4 @@ ppo:                               # PPO (sim/ppo); `python -m config --resolved
 
 ray:                               # fan-out of training runs and evaluations as Ray tasks (sim/fanout.py)
   workers: 2                       # tasks at a time on the local Ray, one core each (1: no Ray, everything in the stage's process)
-  address: null                    # an existing Ray cluster ("auto", "ray://host:10001"); null: $RAY_ADDRESS if set, else a local Ray
+  address:                         # an existing Ray cluster ("auto", "host:6379", "ray://host:10001" with ray[client]); null: $RAY_ADDRESS if set, else a local Ray

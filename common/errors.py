@@ -21,6 +21,7 @@ import contextlib
 import fcntl
 import os
 import sys
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -33,22 +34,25 @@ class UserError(Exception):
 
 @contextlib.contextmanager
 def stage_lock(name: str, path: Path = LOCK_FILE) -> Iterator[None]:
-    """Hold the workspace's stage lock, or fail at once naming the stage that holds it."""
+    """Hold the workspace's stage lock, or fail at once naming the stage that holds it and since when."""
     try:
         f = open(path, "a+")  # noqa: SIM115 (held for the stage's life)
-    except OSError:
-        yield  # a read-only workspace: nothing can be written, and prepare_outputs will say so
-        return
+    except OSError as exc:
+        if not os.access(path.parent, os.W_OK):
+            yield  # a read-only workspace: nothing can be written, and prepare_outputs will say so
+            return
+        raise UserError(f"{path}: cannot open the stage lock ({exc.strerror or exc}); expected a file this "
+                        "user can write (remove what is there and rerun)") from None
     with f:
         try:
             fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             f.seek(0)
             holder = f.read().strip() or "another process"
-            raise UserError(f"{path}: {holder} is still running in this workspace (a killed dvc leaves its "
-                            "stage running); wait for it to end or kill it, then rerun") from None
+            raise UserError(f"{path}: {holder} holds this workspace's stage lock; wait for it to end or stop "
+                            "that process (a dvc that was killed leaves its stage running), then rerun") from None
         f.truncate(0)
-        f.write(f"stage {name} (pid {os.getpid()})\n")
+        f.write(f"stage {name} (pid {os.getpid()}, since {time.strftime('%Y-%m-%d %H:%M:%S %Z')})\n")
         f.flush()
         yield
 
@@ -58,9 +62,14 @@ def _stage_name() -> str:
     return spec.name if spec is not None else Path(sys.argv[0]).stem
 
 
+def _asks_for_help(argv: list[str]) -> bool:
+    return any(a in ("-h", "--help") for a in argv)
+
+
 def run_main(main: Callable[[], object], lock: bool = True) -> None:
-    """Run a stage's ``main`` under the stage lock (a command that writes nothing: ``lock=False``);
-    map :class:`UserError` to exit status 2."""
+    """Run a stage's ``main`` under the stage lock (a command that writes nothing: ``lock=False``; a
+    command asked for its ``--help`` takes no lock either); map :class:`UserError` to exit status 2."""
+    lock = lock and not _asks_for_help(sys.argv[1:])
     try:
         with stage_lock(_stage_name()) if lock else contextlib.nullcontext():
             main()

@@ -56,6 +56,38 @@ def read_json(path: str | Path) -> object:
         raise UserError(f"{path}: not valid JSON: {exc}") from None
 
 
+def read_table(path: str | Path, columns: Sequence[str] = (), **kw):
+    """A parquet or CSV table (by its suffix) another stage wrote, as a polars DataFrame; a missing,
+    truncated or malformed file, or one without ``columns``, is a UserError naming it."""
+    import polars as pl
+
+    from common.errors import UserError
+
+    path = Path(path)
+    try:
+        df = pl.read_parquet(path, **kw) if path.suffix == ".parquet" else pl.read_csv(path, **kw)
+    except FileNotFoundError:
+        raise UserError(f"{path}: not found (run the stage that writes it first)") from None
+    except (pl.exceptions.PolarsError, OSError, ValueError) as exc:
+        raise UserError(f"{path}: not a readable table ({' '.join(str(exc).split())[:200]}); rerun the stage "
+                        "that writes it") from None
+    if missing := [c for c in columns if c not in df.columns]:
+        raise UserError(f"{path}: missing column(s) {', '.join(missing)}")
+    return df
+
+
+def read_json_keys(path: str | Path, keys: Sequence[str]) -> dict:
+    """A JSON object with at least ``keys``; otherwise a UserError naming the file and what is missing."""
+    from common.errors import UserError
+
+    obj = read_json(path)
+    if not isinstance(obj, dict):
+        raise UserError(f"{path}: expected a JSON object with keys {', '.join(keys)}")
+    if missing := [k for k in keys if k not in obj]:
+        raise UserError(f"{path}: missing key(s) {', '.join(missing)}")
+    return obj
+
+
 def write_matrix_csv(path: str | Path, ids: Sequence[int], matrix: np.ndarray, fmt: str = "{:.6g}") -> None:
     """Write a square matrix with zone IDs as header and first column.
 

@@ -36,3 +36,12 @@ MODEL_ALT_DIR = Path("data/model_alt")          # the same demand on the other m
 MODELS_DIR = Path("models")                     # learned policies (PPO: models/ppo/fleet_<m>/)
 
 FITS_REPORT = Path("reports/fits.html")
+
+
+#: The columns of CLEAN_TRIPS (written by pipeline.clean), and those of CLEAN_TRIPS and ZONES_TABLE
+#: (pipeline.zones) that the fit and demand stages read.
+CLEAN_COLUMNS = ("pickup", "dropoff", "PULocationID", "DOLocationID", "trip_time_s", "trip_distance", "date",
+                 "day_of_week")
+FIT_TRIP_COLUMNS, FIT_ZONE_COLUMNS = ("pickup", "PULocationID", "date"), ("LocationID", "in_network")
+DEMAND_TRIP_COLUMNS = ("pickup", "PULocationID", "DOLocationID", "trip_time_s", "date")
+DEMAND_ZONE_COLUMNS = ("LocationID", "lat", "lon")

@@ -60,9 +60,7 @@ from pipeline.schema import CleanParams, CleanView, DemandParams, clock_seconds,
 from pipeline.tlc import borough_ids, manifest_months, origin_label, read_lookup, scan_trips, trips_names
 
 STEPS = ("raw", "window", "manhattan", "clean", "before_holiday", "weekdays")
-OUTPUT_COLUMNS = (
-    "pickup", "dropoff", "PULocationID", "DOLocationID", "trip_time_s", "trip_distance", "date", "day_of_week",
-)
+OUTPUT_COLUMNS = paths.CLEAN_COLUMNS
 FOUND_VALUES = 3  # most frequent failing values an empty-step message quotes per rule
 MOST_FAILED_RULES = 3  # rules it names when no single rule removed every row
 

@@ -64,7 +64,7 @@ from common import paths
 from common.contracts import demand_model
 from common.contracts.demand_model import DemandModel, RecordedTrips
 from common.errors import UserError, run_main
-from common.io import read_json, sha256_file
+from common.io import read_json, read_json_keys, read_table, sha256_file
 from pipeline.fit import window_times
 from pipeline.geo import distance_matrix_miles, paper_distance_miles
 from pipeline.holdout import split_days
@@ -254,9 +254,9 @@ def recorded_trips(trips: pl.DataFrame, selection: dict, fit_days: int) -> Recor
 def main() -> None:
     params = load(DemandView)
     manifest = read_json(paths.RAW_MANIFEST)
-    selection = read_json(paths.FIT_SELECTED)
-    trips = pl.read_parquet(paths.CLEAN_TRIPS)
-    zones = pl.read_csv(paths.ZONES_TABLE)
+    selection = read_json_keys(paths.FIT_SELECTED, ("zones", "pickups", "days", "window", "window_s"))
+    trips = read_table(paths.CLEAN_TRIPS, paths.DEMAND_TRIP_COLUMNS)
+    zones = read_table(paths.ZONES_TABLE, paths.DEMAND_ZONE_COLUMNS)
     model = build(trips, zones, selection, params.model)
     provenance = {
         "source": manifest.get("source"),

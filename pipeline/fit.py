@@ -68,7 +68,7 @@ from statsmodels.stats.multitest import multipletests
 
 from common import paths
 from common.errors import UserError, run_main
-from common.io import atomic_outputs, read_json, write_json
+from common.io import atomic_outputs, read_json, read_table, write_json
 from pipeline.holdout import HOLDOUT, holdout
 from common.contracts.fits import BIN_COLUMNS, CONSTANCY_FWER
 from common.params import load
@@ -394,8 +394,8 @@ def bins_summary(table: pl.DataFrame) -> str:
 def main() -> None:
     params = load(FitView)
     funnel = read_json(paths.FUNNEL)
-    trips = pl.read_parquet(paths.CLEAN_TRIPS)
-    zones = pl.read_csv(paths.ZONES_TABLE)
+    trips = read_table(paths.CLEAN_TRIPS, paths.FIT_TRIP_COLUMNS)
+    zones = read_table(paths.ZONES_TABLE, paths.FIT_ZONE_COLUMNS)
     bins = funnel_bins(funnel)
     zone_table, daily, qq, selection = fit_zones(trips, zones, params.fit, params.seed, funnel["window"])
     days = [dt.date.fromisoformat(d) for d in selection["days"]]

@@ -166,14 +166,18 @@ def qq_figure(qq: pl.DataFrame, zone: int, title: str) -> str:
     top = 0.0
     for k, d in enumerate(days):
         g = z.filter(pl.col("date") == d)
-        ax.plot(g["exponential_s"], g["empirical_s"], lw=0.8, color=cmap(k / max(1, len(days) - 1)),
-                label=d[5:] if k in (0, len(days) - 1) else None)
+        ax.plot(g["exponential_s"], g["empirical_s"], lw=0.8, color=cmap(k / max(1, len(days) - 1)))
         top = max(top, float(g["exponential_s"].max()), float(g["empirical_s"].max()))
     ax.plot([0, top], [0, top], color=PAPER_COLOR, lw=0.8, ls="--")
     ax.set_xlabel("exponential quantile (s), each day's own mean")
     ax.set_title("each weekday separately (colour: date)", fontsize=8)
-    if days:
-        ax.legend(frameon=False, fontsize=6)
+    if days:  # every date's colour: a colour bar with a tick per date, not a legend of two
+        from matplotlib.cm import ScalarMappable
+        from matplotlib.colors import Normalize
+
+        bar = fig.colorbar(ScalarMappable(Normalize(0, max(1, len(days) - 1)), cmap=cmap), ax=ax, pad=0.02)
+        bar.set_ticks(range(len(days)), labels=[d[5:] for d in days])
+        bar.ax.tick_params(labelsize=5)
     return svg_text(fig)
 
 
@@ -208,7 +212,8 @@ def daily_means_figure(daily: pl.DataFrame, zones: list[int]) -> str:
         ax.plot(g["date"].to_list(), g["mean_interarrival_s"].to_list(), marker=marker, ms=3, lw=0.8, label=str(zone))
     ax.set_yscale("log")
     ax.set_ylabel("mean interarrival that day (s)")
-    ax.legend(frameon=False, fontsize=7, title="zone", title_fontsize=7)
+    # beside the axes, not over them: inside, it covered a zone's line
+    ax.legend(frameon=False, fontsize=7, title="zone", title_fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1))
     fig.autofmt_xdate()
     return svg_text(fig)
 

@@ -35,9 +35,46 @@ MAX_RETRIES = 3
 OBJECT_STORE_BYTES = 256 * 2**20
 
 
+#: How long joining a cluster may take to find its head before the stage gives up (Ray itself waits minutes).
+CONNECT_TIMEOUT_S = 10
+
+
 def cluster_address(address: str | None) -> str | None:
     """The cluster to join: the param, else ``RAY_ADDRESS``, else None (a local Ray)."""
     return address or os.environ.get("RAY_ADDRESS") or None
+
+
+def check_cluster(cluster: str, source: str) -> None:
+    """Refuse, in one line and within :data:`CONNECT_TIMEOUT_S`, a cluster this machine cannot join: an
+    address of another form than ``auto``, ``host:port`` or ``ray://host:port``; ``ray://`` without Ray's
+    client installed; a head that does not answer on its port. ``source`` names where the address came
+    from (the param or the environment variable)."""
+    import socket
+
+    from common.errors import UserError
+
+    if cluster == "auto":
+        return
+    target = cluster.removeprefix("ray://")
+    host, sep, port = target.rpartition(":")
+    if not sep or not host or not port.isdigit():
+        raise UserError(f"{source} {cluster!r}: expected auto, host:port or ray://host:port")
+    if cluster.startswith("ray://"):
+        try:
+            import grpc  # noqa: F401  (what Ray's client needs beyond ray itself)
+        except ImportError:
+            import ray
+
+            raise UserError(f"{source} {cluster!r}: Ray's client is not installed here; install it with "
+                            f"`pip install 'ray[client]=={ray.__version__}'`, or give the head's GCS address "
+                            "(host:6379) from a node of the cluster") from None
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=CONNECT_TIMEOUT_S):
+            pass
+    except OSError as exc:
+        raise UserError(f"{source} {cluster!r}: no Ray cluster answers there ({exc.strerror or exc}, "
+                        f"{CONNECT_TIMEOUT_S} s allowed); check that its head runs (`ray status` on it) and that "
+                        f"port {port} is open from here, or unset it to run on a local Ray") from None
 
 
 def uses_ray(n_items: int, workers: int, address: str | None = None) -> bool:
@@ -78,6 +115,8 @@ def _init(workers: int, address: str | None) -> None:
     import ray
 
     cluster = cluster_address(address)
+    if cluster is not None:
+        check_cluster(cluster, "ray.address" if address else "RAY_ADDRESS")
     if cluster is None:
         ray.init(num_cpus=workers, include_dashboard=False, configure_logging=False,
                  object_store_memory=OBJECT_STORE_BYTES, log_to_driver=True)

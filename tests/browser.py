@@ -27,7 +27,7 @@ def inspect_report(html: Path, screenshot: Path) -> dict:
     with sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
         try:
-            page = browser.new_page(viewport={"width": 1200, "height": 900})
+            page = browser.new_page(viewport={"width": 1400, "height": 900})
 
             def route(r):
                 if r.request.url == page_url:
@@ -50,7 +50,53 @@ def inspect_report(html: Path, screenshot: Path) -> dict:
                 " marks: s.querySelectorAll('path, use, rect, text').length}; })"
             )
             title = page.title()
+            widths = page.evaluate("[document.documentElement.scrollWidth, window.innerWidth]")
+            # an interval "x ± h" is one line: its cell is no taller than a plain number's
+            wrapped = page.evaluate(
+                "Array.from(document.querySelectorAll('td span.nw')).filter(s => s.getClientRects().length > 1).length")
             page.screenshot(path=str(screenshot), full_page=True)
         finally:
             browser.close()
-    return {"images": images, "svgs": svgs, "requests": requests, "errors": errors, "title": title}
+    return {"images": images, "svgs": svgs, "requests": requests, "errors": errors, "title": title,
+            "scroll_width": widths[0], "width": widths[1], "wrapped_intervals": wrapped}
+
+
+def inspect_dvc_plots(html: Path, screenshot: Path) -> dict:
+    """Load the page of ``dvc plots show``, the network blocked; per chart (each ``vegaEmbed`` target):
+    whether it drew (a canvas or SVG of some size, its pixels not all blank), with requests and errors."""
+    from playwright.sync_api import sync_playwright
+
+    page_url = html.resolve().as_uri()
+    requests: list[str] = []
+    errors: list[str] = []
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1400, "height": 900})
+
+            def route(r):
+                if r.request.url == page_url:
+                    r.continue_()
+                else:
+                    requests.append(r.request.url)
+                    r.abort()
+
+            page.route("**/*", route)
+            page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+            page.on("pageerror", lambda e: errors.append(str(e)))
+            page.goto(page_url, wait_until="load")
+            page.wait_for_timeout(1500)  # vegaEmbed renders asynchronously
+            charts = page.evaluate(
+                "Array.from(document.querySelectorAll('body > div[id]')).map(d => {"
+                " const c = d.querySelector('canvas'), s = d.querySelector('svg.marks');"
+                " const r = (c || s || d).getBoundingClientRect();"
+                " let inked = 0;"
+                " if (c) { const px = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;"
+                "   for (let i = 3; i < px.length; i += 4) if (px[i] > 0) inked++; }"
+                " else if (s) { inked = s.querySelectorAll('path').length; }"
+                " return {id: d.id, drawn: !!(c || s), w: r.width, h: r.height, inked: inked}; })"
+            )
+            page.screenshot(path=str(screenshot), full_page=True)
+        finally:
+            browser.close()
+    return {"charts": charts, "requests": requests, "errors": errors}

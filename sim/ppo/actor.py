@@ -78,7 +78,7 @@ def _tanh(v):
     return np.float32(1.0) - np.float32(2.0) / (np.exp(np.float32(2.0) * v) + np.float32(1.0))
 
 
-@numba.njit(cache=True, nogil=True, fastmath={"contract"})
+@numba.njit(cache=True, nogil=True)
 def _tanh_rows(y, b):
     """tanh(y + b), row by row."""
     for r in range(y.shape[0]):
@@ -110,7 +110,7 @@ def _dense(x, params, w_off, b_off, out_dim, act):
     return y
 
 
-@numba.njit(cache=True, nogil=True, fastmath={"contract"})
+@numba.njit(cache=True, nogil=True)
 def _dense_t(xt, params, w_off, b_off, out_dim, act):
     """W x^T + b for activations held as columns (``xt`` (in, B)), through tanh when ``act``: (out, B)."""
     y = np.dot(_matrix(params, w_off, out_dim, xt.shape[0]), xt)
@@ -136,8 +136,10 @@ def _mlp_logits(o, params, layout, out):
                 out[b, i, c] = y[i * C + c, b]
 
 
-# Reassociation lets the dot products of the heads vectorise (the same on every run: compiled once).
-@numba.njit(cache=True, nogil=True, fastmath={"contract", "reassoc", "nsz"})
+# No fastmath here (nor anywhere in the actor): with reassociation or contraction, LLVM may order the sums
+# differently in a fresh compile and in the code numba loads from its cache, and the same policy would then
+# act differently in a stage that compiled it and in one that loaded it.
+@numba.njit(cache=True, nogil=True)
 def _shared_logits(o, params, layout, nbr, dnorm, static, out, value):
     B = o.shape[0]
     n, C, H, E, F, X, S = layout[2], layout[3], layout[5], layout[6], layout[7], layout[8], layout[9]
@@ -145,22 +147,27 @@ def _shared_logits(o, params, layout, nbr, dnorm, static, out, value):
     off = layout[_HEADER:]
     inputs = 3 * F + S + X
     z = np.zeros((B * n, inputs), np.float32)
+    own = np.empty((n, F), np.float32)
     for b in range(B):
-        for f in range(F):  # the mean of all zones' feature f
+        for f in range(F):  # zone i's features as row i, and the mean of all zones' feature f
             s = np.float32(0.0)
             for i in range(n):
-                s += o[b, f * n + i]
+                x = o[b, f * n + i]
+                own[i, f] = x
+                s += x
             mean_all = s / np.float32(n)
             for i in range(n):
-                r = b * n + i
-                z[r, f] = o[b, f * n + i]
-                s = np.float32(0.0)
-                for c in range(k):
-                    s += o[b, f * n + nbr[i, c]]
-                z[r, F + f] = s / np.float32(k)
-                z[r, 2 * F + f] = mean_all
+                z[b * n + i, 2 * F + f] = mean_all
         for i in range(n):
             r = b * n + i
+            for f in range(F):
+                z[r, f] = own[i, f]
+            for c in range(k):  # the neighbours' sum, neighbour by neighbour: one sum per feature, side by side
+                j = nbr[i, c]
+                for f in range(F):
+                    z[r, F + f] += own[j, f]
+            for f in range(F):
+                z[r, F + f] /= np.float32(k)
             for q in range(S):
                 z[r, 3 * F + q] = static[i, q]
             for q in range(X):
@@ -175,7 +182,10 @@ def _shared_logits(o, params, layout, nbr, dnorm, static, out, value):
     for r in range(B * n):
         for c in range(2 * E + 3):
             y[r, c] += bias[c]
+    q_ = np.ascontiguousarray(y[:, :E])
+    k_ = np.ascontiguousarray(y[:, E : 2 * E])
     for b in range(B):
+        scores = np.dot(q_[b * n : (b + 1) * n], k_[b * n : (b + 1) * n].T)  # (n, n): q_i . k_j
         v = np.float32(0.0)
         for i in range(n):
             r = b * n + i
@@ -183,11 +193,7 @@ def _shared_logits(o, params, layout, nbr, dnorm, static, out, value):
             v += y[r, 2 * E + 2]
             out[b, i, 0] = y[r, 2 * E]
             for c in range(k):
-                rj = b * n + nbr[i, c]
-                s = np.float32(0.0)
-                for e in range(E):
-                    s += y[r, e] * y[rj, E + e]
-                out[b, i, c + 1] = s + reach * dnorm[i, c]
+                out[b, i, c + 1] = scores[i, nbr[i, c]] + reach * dnorm[i, c]
         value[b] = v
 
 

@@ -277,9 +277,11 @@ class Run:
         stats: dict[str, list[float]] = {"policy_loss": [], "value_loss": [], "entropy": [], "approx_kl": [],
                                          "clipfrac": []}
         for _ in range(cfg.epochs):
-            # The epoch's shuffle applied once, so that each minibatch is a slice (the same rows in the same order).
+            # The epoch's shuffle applied once, so that each minibatch is a slice (the same rows in the same order);
+            # index_select copies whole rows, several times faster than indexing for the zone inputs (T B, n, D).
             perm = torch.randperm(T * B, generator=self.gen).to(device)
-            e_x, e_act, e_logp, e_adv, e_ret, e_val = (t[perm] for t in (b_x, b_act, b_logp, b_adv, b_ret, b_val))
+            e_x, e_act, e_logp, e_adv, e_ret, e_val = (t.index_select(0, perm)
+                                                       for t in (b_x, b_act, b_logp, b_adv, b_ret, b_val))
             for lo in range(0, T * B, cfg.minibatch):
                 mb = slice(lo, lo + cfg.minibatch)
                 new_logp, entropy, new_v = learner.evaluate(e_x[mb], e_act[mb], entropy_grad=cfg.ent_coef != 0)

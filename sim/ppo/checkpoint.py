@@ -68,7 +68,22 @@ def save(path: Path, obj: dict) -> None:
 
 
 def load(path: Path) -> dict:
-    return torch.load(path, map_location="cpu", weights_only=True)
+    """A policy or checkpoint file; a truncated or foreign file is one line naming it."""
+    import pickle
+    import zipfile
+
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise
+    except (RuntimeError, EOFError, ValueError, pickle.UnpicklingError, zipfile.BadZipFile, OSError) as exc:
+        reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:160]
+        raise UserError(f"{path}: not a readable policy or checkpoint file ({reason}); delete it and rerun the "
+                        "stage that writes it") from None
+    if not isinstance(blob, dict):
+        raise UserError(f"{path}: not a policy or checkpoint file (expected a dictionary of tensors, found "
+                        f"{type(blob).__name__})")
+    return blob
 
 
 def weights_fingerprint(blob: dict) -> str:

@@ -11,6 +11,7 @@ import pytest
 
 from common.errors import UserError, stage_lock
 from common.outputs import atomic_outputs, journal_path, prepare_outputs, temp_sibling
+from tests.helpers import REPO
 
 
 def _write_set(targets, texts):
@@ -96,12 +97,25 @@ def test_the_stage_lock_refuses_a_second_holder(tmp_path):
     lock = tmp_path / ".stage.lock"
     try:
         assert holder.stdout.readline().strip() == "held"
-        with pytest.raises(UserError, match=r"stage demo \(pid \d+\) is still running"), stage_lock("other", lock):
+        with pytest.raises(UserError, match=r"stage demo \(pid \d+, since 20\d\d-\d\d-\d\d \d\d:\d\d:\d\d.*\) holds this "
+                                            r"workspace's stage lock"), stage_lock("other", lock):
             pass
+        # asking a stage for its --help, or checking the params, waits for no lock
+        for cmd in (["-m", "sim.train", "--help"], ["-m", "config", str(REPO / "params.yaml")]):
+            r = subprocess.run([sys.executable, *cmd], cwd=tmp_path, capture_output=True, text=True,
+                               env={**os.environ, "PYTHONPATH": str(REPO)}, timeout=120)
+            assert r.returncode == 0 and "stage lock" not in r.stderr, (cmd, r.stderr)
     finally:
         holder.kill()
         holder.wait()
     with stage_lock("after", lock):  # the kernel released the killed holder's lock
+        pass
+
+
+def test_a_stage_lock_that_cannot_be_opened_is_an_error_not_a_lock_turned_off(tmp_path):
+    lock = tmp_path / ".stage.lock"
+    lock.mkdir()  # e.g. a folder left where the lock file should be
+    with pytest.raises(UserError, match=r"\.stage\.lock: cannot open the stage lock"), stage_lock("demo", lock):
         pass
 
 

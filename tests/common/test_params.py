@@ -154,10 +154,9 @@ def test_matrix_csv_round_trip(tmp_path):
 @pytest.mark.parametrize(
     "old, new, message",
     [
-        ("seed: 0 ", "seed: 1\nseed: 0 ", r"line 4, column 1: not valid YAML: duplicate key 'seed'"),
-        ('  bins: [["08:00", "09:00"]]', '  bins: [["08:00", "09:00"]]\n  bins: [["07:00", "09:00"]]',
-         "duplicate key 'bins'"),
-        ('holiday_cutoff: "2019-12-22"', "holiday_cutoff: 2019-02-30", r"'clean.holiday_cutoff'.*YYYY-MM-DD"),
+        ("seed: 0 ", "seed: 1\nseed: 0 ", r"line 6, column 1: not valid YAML: duplicate key 'seed'"),
+        ("  bins:\n", '  bins: [["07:00", "09:00"]]\n  bins:\n', "duplicate key 'bins'"),
+        ("holiday_cutoff: '2019-12-22'", "holiday_cutoff: 2019-02-30", r"'clean.holiday_cutoff'.*YYYY-MM-DD"),
         ("seed: 0 ", "seed: [1, 2 ", r"line \d+, column \d+: not valid YAML"),
     ],
 )
@@ -179,3 +178,31 @@ def test_an_unquoted_valid_date_is_read_as_the_date():
     from common.params import StrictLoader
 
     assert params.validate(yaml.load(text, Loader=StrictLoader)).clean.holiday_cutoff == "2019-12-22"
+
+
+@pytest.mark.parametrize("override", ["alpha=100", "ppo.seeds=5", "sim.patience_s=600", "ppo.profile=smoke",
+                                      "fit.top_zones=all", "ray.address=auto", "eval.episodes=3",
+                                      "ppo.sweep.fleet=600"])
+def test_dvc_exp_run_set_param_changes_the_one_line_of_its_key(tmp_path, override):
+    """`dvc exp run -S key=value` rewrites params.yaml through DVC's own YAML dumper; the file is kept in
+    the layout that dumper writes, so the rewrite changes that key's line and nothing else."""
+    from dvc.utils.hydra import apply_overrides
+
+    original = (REPO / "params.yaml").read_text()
+    path = tmp_path / "params.yaml"
+    path.write_text(original)
+    key, value = override.split("=")
+    apply_overrides(path, [override])
+    changed = [(a, b) for a, b in zip(original.splitlines(), path.read_text().splitlines()) if a != b]
+    assert len(original.splitlines()) == len(path.read_text().splitlines())
+    assert len(changed) == 1, changed
+    assert changed[0][1].split("#")[0].strip() == f"{key.split('.')[-1]}: {value}"
+
+
+def test_the_params_file_is_a_fixed_point_of_dvcs_rewrite(tmp_path):
+    from dvc.utils.hydra import apply_overrides
+
+    path = tmp_path / "params.yaml"
+    path.write_text((REPO / "params.yaml").read_text())
+    apply_overrides(path, ["alpha=" + str(yaml.safe_load(path.read_text())["alpha"])])
+    assert path.read_text() == (REPO / "params.yaml").read_text()

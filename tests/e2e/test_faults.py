@@ -16,6 +16,7 @@ uninterrupted run, and no temporary file is left.
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shutil
@@ -260,3 +261,40 @@ def test_read_only_output_folder_fails_before_the_work_and_keeps_outputs(ws):
     assert_clean_failure(r, "results/evaluate", "not writable")
     assert elapsed < 30, f"failed after {elapsed:.0f} s: the check must come before the episodes"
     assert snapshot(ws) == before
+
+
+def _truncate(path: Path) -> None:
+    path.write_bytes(path.read_bytes()[: max(1, path.stat().st_size // 3)])
+
+
+def _drop_columns(path: Path) -> None:
+    lines = path.read_text().splitlines()
+    path.write_text("\n".join(",".join(c for c in line.split(",")[:2]) for line in lines) + "\n")
+
+
+def _drop_key(key: str):
+    def edit(path: Path) -> None:
+        obj = json.loads(path.read_text())
+        del obj[key]
+        path.write_text(json.dumps(obj))
+    return edit
+
+
+@pytest.mark.parametrize("module,victim,damage,expect", [
+    ("pipeline.fit", "data/clean/trips.parquet", _truncate, "not a readable table"),
+    ("pipeline.fit", "data/zones/zones.csv", _drop_columns, "missing column(s) in_network"),
+    ("pipeline.demand", "results/fit/selected_zones.json", _drop_key("zones"), "missing key(s) zones"),
+    ("sim.evaluate", "models/ppo/fleet_1000/seed_0/policy.pt", _truncate, "not a readable policy or checkpoint file"),
+], ids=["truncated parquet", "zones without columns", "selection without zones", "truncated policy"])
+def test_a_corrupted_intermediate_is_one_line_naming_it_and_changes_nothing(ws, module, victim, damage, expect):
+    """The files between stages used to give polars', Python's or torch's traceback when damaged."""
+    path = ws / victim
+    saved = path.read_bytes()
+    damage(path)
+    try:
+        before = snapshot(ws)
+        r = run(["python", "-m", module], cwd=ws, check=False)
+        assert_clean_failure(r, victim, expect)
+        assert snapshot(ws) == before
+    finally:
+        path.write_bytes(saved)

@@ -22,8 +22,8 @@ import pytest
 import torch
 
 from common.io import sha256_file
-from tests.browser import inspect_report
-from tests.helpers import PAPER_DIR, requires_chromium
+from tests.browser import inspect_dvc_plots, inspect_report
+from tests.helpers import CHROMIUM, PAPER_DIR, requires_chromium
 from tests.workspace import audit_env, dvc, make_workspace, run
 
 pytestmark = pytest.mark.slow
@@ -117,6 +117,7 @@ def test_stage_commands_fail_cleanly_on_bad_input(ws, tmp_path):
 def test_fits_report_renders_offline(ws, tmp_path):
     report = inspect_report(ws / "reports/fits.html", tmp_path / "fits.png")
     assert report["requests"] == [], "the report fetched something"
+    assert report["scroll_width"] <= report["width"] == 1400  # its tables fit a 1,400-pixel window
     assert report["errors"] == []
     assert report["images"] and all(i["ok"] and i["w"] > 100 for i in report["images"])
     assert len(report["svgs"]) >= 8 and all(s["w"] > 100 and s["marks"] > 10 for s in report["svgs"])
@@ -228,6 +229,41 @@ def test_results_report_renders_offline(full, tmp_path):
     html = (full / "reports/results.html").read_text()
     assert "PPO(10)" in html and "MaxWeight" in html and "α trade-off" in html
     assert "PPO across training seeds" in html and "P(PPO &lt; MaxWeight)" in html
+
+
+def test_dvc_plots_overlay_the_seeds_and_draw_offline(full, tmp_path):
+    """`dvc plots show` as a user runs it: no warnings, a page that loads nothing from the network (the
+    committed template carries Vega inline), and each chart drawing every training seed and MaxWeight."""
+    out = dvc("plots", "show", "-o", str(tmp_path / "plots"), cwd=full)
+    assert "WARNING" not in out.stdout + out.stderr and "ERROR" not in out.stdout + out.stderr, out.stderr
+    page = tmp_path / "plots" / "index.html"
+    html = page.read_text()
+    assert "cdn.jsdelivr" not in html and "<script src" not in html
+    validation = list(csv.DictReader(io.StringIO((full / "reports/curves/validation.tsv").read_text()), delimiter="\t"))
+    assert {(r["fleet"], r["series"]) for r in validation} == {
+        (f, s) for f in ("1000", "600") for s in ("seed 0", "seed 1", "MaxWeight")}
+    if CHROMIUM is None:
+        pytest.skip("headless Chromium not installed (apt install chromium)")
+    shown = inspect_dvc_plots(page, tmp_path / "plots.png")
+    assert shown["requests"] == [] and shown["errors"] == []
+    assert len(shown["charts"]) == 8 and all(c["drawn"] and c["w"] > 300 and c["h"] > 200 for c in shown["charts"])
+
+
+def test_the_readmes_dvc_exp_show_fits_120_columns(full):
+    """The README's `dvc exp show` command, as written there, prints PPO's wait and EVMT at both fleets in a
+    table of at most 120 columns with no cell cut short."""
+    import shlex
+
+    from tests.helpers import REPO
+
+    line = next(ln for ln in (REPO / "README.md").read_text().splitlines() if ln.startswith("dvc exp show"))
+    args = shlex.split(line.split("#")[0])[1:]
+    out = dvc(*args, "--no-pager", cwd=full, extra_env={"COLUMNS": "120"}).stdout
+    assert out.strip() and max(len(ln) for ln in out.splitlines()) <= 120, out
+    assert "…" not in out, out
+    for column in ("1000.PPO.avg_wait_min", "1000.PPO.evmt_miles", "600.PPO.avg_wait_min", "600.PPO.evmt_miles",
+                   "alpha"):
+        assert column in out, out
 
 
 def test_an_edit_of_one_layer_leaves_the_other_layers_stages_up_to_date(full):

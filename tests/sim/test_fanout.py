@@ -48,6 +48,24 @@ def test_ray_tasks_give_the_in_process_results_in_order_and_raise_the_tasks_own_
             fanout.run(fail_on_three, [1, 2, 3, 4], workers=2)
 
 
+@pytest.mark.parametrize("address, env, message", [
+    ("127.0.0.1:1", None, r"ray.address '127.0.0.1:1': no Ray cluster answers there"),
+    (None, "127.0.0.1:1", r"RAY_ADDRESS '127.0.0.1:1': no Ray cluster answers there"),
+    ("ray://127.0.0.1:1", None, r"ray.address 'ray://127.0.0.1:1': (Ray's client is not installed|no Ray cluster)"),
+    ("head-without-port", None, r"expected auto, host:port or ray://host:port"),
+])
+def test_a_cluster_that_cannot_be_joined_is_refused_in_one_line_and_at_once(address, env, message, monkeypatch):
+    """An address nothing answers at used to hang the stage for minutes (and a stale RAY_ADDRESS ignored
+    SIGTERM); now it is one UserError within the connect timeout, naming where the address came from."""
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    if env:
+        monkeypatch.setenv("RAY_ADDRESS", env)
+    t0 = time.monotonic()
+    with pytest.raises(UserError, match=message):
+        fanout.run(square_plus, [1, 2], workers=2, address=address, shared=0)
+    assert time.monotonic() - t0 < fanout.CONNECT_TIMEOUT_S + 5
+
+
 def test_ray_leaves_print_alone_so_a_stages_functions_still_pickle():
     """Ray's driver relays a worker's output through tqdm_ray, which by default replaces
     builtins.print; a function of the stage's ``__main__`` (pickled by value) whose default
