@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import sys
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -112,6 +113,12 @@ def _init(workers: int, address: str | None) -> None:
     # same object as builtins.print") for every task submitted after the first relayed line. We draw
     # no tqdm_ray bars, so the patch buys nothing.
     os.environ["RAY_TQDM_PATCH_PRINT"] = "0"
+    # The workers' lines as they are: Ray folds lines that differ only in their numbers ("[repeated 3x
+    # across cluster]"), which are exactly the training's progress lines, and colours its prefixes even
+    # when the output is a file.
+    os.environ.setdefault("RAY_DEDUP_LOGS", "0")
+    if not sys.stderr.isatty():
+        os.environ.setdefault("RAY_COLOR_PREFIX", "0")
     import ray
 
     cluster = cluster_address(address)
@@ -129,12 +136,26 @@ def fanout_task(fn: Callable, item: Any, shared: Any) -> Any:
     return fn(item, shared)
 
 
+def _bar(label: str | None, total: int):
+    """A progress bar of finished tasks on stderr (none without a label)."""
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=label, unit="task", file=sys.stderr, disable=label is None, mininterval=5,
+                dynamic_ncols=True)
+
+
 def run(fn: Callable[[Any, Any], Any], items: Sequence[Any], *, workers: int = 1, address: str | None = None,
-        shared: Any = None) -> list[Any]:
-    """``[fn(item, shared) for item in items]``, as Ray tasks when there is more than one at a time."""
+        shared: Any = None, label: str | None = None) -> list[Any]:
+    """``[fn(item, shared) for item in items]``, as Ray tasks when there is more than one at a time;
+    with ``label``, a progress bar of the finished items."""
     items = list(items)
     if not uses_ray(len(items), workers, address):
-        return [fn(item, shared) for item in items]
+        with _bar(label, len(items)) as bar:
+            out = []
+            for item in items:
+                out.append(fn(item, shared))
+                bar.update()
+            return out
     started = not _ray_running()
     if started:
         _init(min(workers, len(items)), address)
@@ -145,6 +166,12 @@ def run(fn: Callable[[Any, Any], Any], items: Sequence[Any], *, workers: int = 1
         ref = ray.put(shared)
         futures = [task.remote(fn, item, ref) for item in items]
         try:
+            pending = list(futures)
+            with _bar(label, len(futures)) as bar:
+                while pending:
+                    done, pending = ray.wait(pending, num_returns=1)
+                    ray.get(done)  # a task's error now, not after the others
+                    bar.update(len(done))
             return ray.get(futures)
         except ray.exceptions.RayTaskError as err:
             # fn raised: re-raise the original exception (a UserError prints as one line).

@@ -132,7 +132,8 @@ def run_jobs(jobs: list[Job], ray_params) -> list[dict]:
     from sim import fanout
 
     check_jobs(jobs)
-    return fanout.run(train_one, jobs, workers=ray_params.workers, address=ray_params.address)
+    return fanout.run(train_one, jobs, workers=ray_params.workers, address=ray_params.address,
+                      label=f"training runs ({len(jobs)})")
 
 
 def report(summaries: list[dict]) -> None:

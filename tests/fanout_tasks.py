@@ -15,3 +15,14 @@ def fail_on_three(item: int, shared) -> int:
     if item == 3:
         raise UserError("params.yaml: item 3 is not allowed")
     return item
+
+
+def print_progress(item: int, shared) -> int:
+    """Lines that differ only in their numbers, as the training's progress lines do."""
+    import sys
+    import time
+
+    for it in range(3):
+        print(f"[1000] it {it + 1}/3 seed {item} wait 0.{item}{it} min", file=sys.stderr, flush=True)
+        time.sleep(0.2)
+    return item

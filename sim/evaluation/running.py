@@ -134,7 +134,7 @@ def evaluate(scenario: Scenario, fleets: list[int], factories: dict, spec: EvalS
             variants = factory.items() if isinstance(factory, dict) else [(None, factory)]
             tasks += [_Task(fleet, name, s, f) for s, f in variants]
     runs = fanout.run(_run_task, tasks, workers=workers, address=address,
-                      shared=(scenario, arrivals, spec, not replayed))
+                      shared=(scenario, arrivals, spec, not replayed), label=f"policy runs ({len(tasks)})")
     for run in runs:
         results = run.results
         label = run.policy if run.seed is None else f"{run.policy}[{run.seed}]"

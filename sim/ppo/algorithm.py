@@ -378,6 +378,9 @@ def train(
         for row in run.state.history:  # iterations after the checkpoint are redone, and logged then
             _log_row(live, row)
     ran = 0
+    if run.state.iteration < config.iterations:
+        log(f"[{scenario.fleet}] iteration {run.state.iteration + 1}: compiling the rollout, or loading it from "
+            "numba's cache (about a minute in a fresh clone, seconds after)")
     while run.state.iteration < config.iterations and (stop_after is None or ran < stop_after):
         row = run.iterate()
         if run.checkpoint_due():

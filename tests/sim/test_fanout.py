@@ -66,6 +66,22 @@ def test_a_cluster_that_cannot_be_joined_is_refused_in_one_line_and_at_once(addr
     assert time.monotonic() - t0 < fanout.CONNECT_TIMEOUT_S + 5
 
 
+def test_the_workers_lines_reach_the_stage_whole_without_colour_codes_or_folding():
+    """Ray folds lines that differ only in their numbers ("[repeated 3x across cluster]") and colours its
+    prefixes; a stage's output to a file (dvc, CI) gets every worker's line as it was, and a progress bar."""
+    code = ("from sim import fanout; from tests.fanout_tasks import print_progress\n"
+            "print(fanout.run(print_progress, [1, 2, 3, 4], workers=2, label='runs'))\n")
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}
+    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, env={**env, "PYTHONPATH": str(REPO)},
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "repeated" not in proc.stderr and "\x1b[" not in proc.stderr, proc.stderr
+    for seed in (1, 2, 3, 4):
+        for it in range(3):
+            assert f"[1000] it {it + 1}/3 seed {seed} wait 0.{seed}{it} min" in proc.stderr, proc.stderr
+    assert "runs: 100%" in proc.stderr and "4/4" in proc.stderr
+
+
 def test_ray_leaves_print_alone_so_a_stages_functions_still_pickle():
     """Ray's driver relays a worker's output through tqdm_ray, which by default replaces
     builtins.print; a function of the stage's ``__main__`` (pickled by value) whose default
