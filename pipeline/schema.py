@@ -187,6 +187,10 @@ class CleanParams(Section):
 # "06:00..22:00/60m": bins of 60 minutes from 06:00 to 22:00 (as data.months' "2019-10..2019-12")
 BINS_RE = re.compile(r"^\s*([0-9:]+)\s*\.\.\s*([0-9:]+)\s*/\s*(\d+)\s*m\s*$")
 MIN_BIN_S = 60  # fit counts each bin's pickups per minute (the dispersion and trend tests)
+#: At most this many bins: each is fitted, tested and written as a rate matrix of its own, and the simulator
+#: keeps a table per bin; 96 is a whole day in 15-minute bins, below which most zone-bins of a month hold too
+#: few pickups to fit.
+MAX_BINS = 96
 #: The paper's one bin: weekday pickups 8-9 AM (Section 5.1).
 PAPER_BINS = [["08:00", "09:00"]]
 
@@ -223,7 +227,16 @@ def _bins_range(text: str) -> list[list[str]]:
 
 def parse_bins(value: object) -> list[list[str]]:
     """``demand.bins`` as a list of [start, end] strings; ValueError for anything that is not
-    contiguous [start, end) windows of at least a minute within one day, in time order."""
+    contiguous [start, end) windows of at least a minute within one day, in time order, or for more than
+    :data:`MAX_BINS` of them."""
+    out = _parse_bins(value)
+    if len(out) > MAX_BINS:
+        raise ValueError(f"{len(out)} bins; at most {MAX_BINS} (a day in 15-minute bins): each bin is fitted and "
+                         "written as its own rate matrix, and finer bins leave too few pickups per zone to fit")
+    return out
+
+
+def _parse_bins(value: object) -> list[list[str]]:
     if isinstance(value, str):
         return _bins_range(value)
     if not isinstance(value, list) or not value:

@@ -38,6 +38,10 @@ def test_default_is_the_papers_one_bin():
     assert d.bins == [["08:00", "09:00"]] and d.span == ["08:00", "09:00"] and d.bin_seconds == ((28800, 32400),)
 
 
+def test_a_whole_day_in_15_minute_bins_is_the_most_accepted():
+    assert len(P.view(config.Params, {"demand.bins": "00:00..24:00/15m"}).demand.bins) == 96
+
+
 def test_the_shorthand_gives_hourly_bins():
     d = config.validate(with_bins(HOURLY)).demand
     assert len(d.bins) == 16 and d.bins[0] == ["06:00", "07:00"] and d.bins[-1] == ["21:00", "22:00"]
@@ -61,6 +65,7 @@ def test_the_shorthand_gives_hourly_bins():
     ("06:00..22:00/0m", "the step of 0 minutes must be at least 1"),
     ("06:00..22:00", "expected a list of \\[start, end\\] times or"),
     ("22:00..06:00/60m", "ends before it starts"),
+    ("00:00..24:00/1m", "1440 bins; at most 96 \\(a day in 15-minute bins\\)"),
 ])
 def test_bad_bins_are_one_line_errors_naming_the_key(value, message):
     for model in (config.Params, CleanView):  # the whole file's check, and the clean stage's view
