@@ -94,6 +94,69 @@ def _swap(tmp: Path, target: Path) -> None:
         os.replace(tmp, target)
 
 
+# Linux's FS_IOC_GETFLAGS and the attributes under which a file can be neither renamed nor replaced
+# (chattr +i, chattr +a): linux/fs.h.
+_FS_IOC_GETFLAGS = 0x80086601
+_FS_IMMUTABLE_FL, _FS_APPEND_FL = 0x10, 0x20
+
+
+def _locked(path: Path) -> bool:
+    """Whether ``path`` is immutable or append-only: no permission bit shows it, and even root's rename of
+    it, or onto it, fails. False where the file system keeps no such attributes."""
+    import array
+    import fcntl
+
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | (os.O_DIRECTORY if path.is_dir() else 0))
+    except OSError:
+        return False
+    try:
+        flags = array.array("i", [0, 0])
+        fcntl.ioctl(fd, _FS_IOC_GETFLAGS, flags, True)
+        return bool(flags[0] & (_FS_IMMUTABLE_FL | _FS_APPEND_FL))
+    except OSError:
+        return False
+    finally:
+        os.close(fd)
+
+
+def check_replaceable(targets: list[Path]) -> None:
+    """Refuse, before anything changes, a set in which an existing output cannot be replaced."""
+    for target in targets:
+        if (target.exists() or target.is_symlink()) and _locked(target):
+            raise UserError(f"{target}: this output cannot be replaced (it is marked immutable or append-only: "
+                            "see lsattr; chattr -i or -a clears it); nothing was changed")
+
+
+def _replace_set(pairs: list[tuple[Path, Path]]) -> None:
+    """Move every temporary onto its target, the old targets aside until all are in place; if one cannot
+    be moved, put the old set back and say which output failed."""
+    moved: list[tuple[Path, Path | None]] = []  # (target, where its old version waits, or None)
+    try:
+        for tmp, target in pairs:
+            old = None
+            if target.exists() or target.is_symlink():
+                old = temp_sibling(target, "old")
+                _remove(old)
+                os.replace(target, old)
+            moved.append((target, old))
+            os.replace(tmp, target)
+    except OSError as exc:
+        failed = target
+        for done, old in reversed(moved):  # what stands at a moved target now is always the new version
+            if done.exists() or done.is_symlink():
+                _remove(done)
+            if old is not None and (old.exists() or old.is_symlink()):
+                os.replace(old, done)
+        for tmp, _ in pairs:
+            _remove(tmp)
+        raise UserError(f"{failed}: could not be replaced ({exc.strerror or exc}); the previous outputs are "
+                        "kept, all of them") from None
+    for _, old in moved:
+        if old is not None:
+            _remove(old)
+
+
 def _roll_forward(journal: Path) -> None:
     """Complete the renames of a journal left by a killed run (see the module docstring)."""
     try:
@@ -143,6 +206,7 @@ def prepare_outputs(*paths: str | Path) -> None:
     for folder in dict.fromkeys(t.parent for t in targets):
         _check_writable(folder)
         _remove_stale_temps(folder)
+    check_replaceable(targets)
 
 
 def _write_journal(journal: Path, pairs: list[tuple[Path, Path]]) -> None:
@@ -152,6 +216,15 @@ def _write_journal(journal: Path, pairs: list[tuple[Path, Path]]) -> None:
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, journal)
+
+
+def check_complete(*paths: str | Path) -> None:
+    """For a reader of another stage's output set: refuse a set whose replacement was interrupted (its
+    journal is still there), which may hold new and old files side by side."""
+    journal = journal_path([Path(p) for p in paths])
+    if journal.exists():
+        raise UserError(f"{journal}: the outputs beside it are half replaced (an interrupted run of the stage "
+                        "that writes them); rerun that stage (dvc repro) before reading them")
 
 
 def move_into(src: Path, tmp: Path) -> None:
@@ -188,9 +261,16 @@ def atomic_outputs(*paths: str | Path) -> Iterator[list[Path]]:
         raise RuntimeError(f"stage did not write its outputs: {', '.join(missing)}")
     journal = journal_path(targets)
     pairs = list(zip(temps, targets))
+    try:
+        check_replaceable(targets)  # again: minutes of work may lie between the stage's start and here
+    except UserError:
+        for tmp in temps:
+            _remove(tmp)
+        raise
     if len(pairs) > 1:
         _write_journal(journal, pairs)
-    for tmp, target in pairs:
-        _swap(tmp, target)
-    if len(pairs) > 1:
-        journal.unlink()
+    try:
+        _replace_set(pairs)
+    finally:
+        if len(pairs) > 1:
+            journal.unlink(missing_ok=True)

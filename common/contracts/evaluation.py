@@ -38,6 +38,7 @@ import numpy as np
 
 from common.errors import UserError
 from common.io import dumps_json, read_json
+from common.outputs import check_complete
 
 OUT_DIR = Path("results/evaluate")
 NAMES = ("metrics.json", "summary.json", "episodes.csv", "sample_paths.npz", "tables")
@@ -209,6 +210,7 @@ class Evaluation:
 def read(out: Path = OUT_DIR) -> Evaluation:
     """The evaluation's outputs; a missing or malformed file is one line naming it."""
     met_path, _, episodes_path, npz_path, _ = paths(out)
+    check_complete(*paths(out))
     if not met_path.exists():
         raise UserError(f"{met_path}: not found (run the evaluate stage first)")
     met = read_json(met_path)

@@ -17,6 +17,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from common.errors import UserError
+from common.outputs import check_complete
 from common.io import read_json, write_json
 
 MODELS = Path("models/sweep")
@@ -47,6 +48,8 @@ def write(paths: tuple[Path, Path], metrics: dict) -> None:
 
 def read(path: Path = OUT) -> dict | None:
     """The sweep's metrics, or None where the sweep has not run."""
+    if path == OUT:
+        check_complete(*outputs())
     if not path.exists():
         return None
     met = read_json(path)

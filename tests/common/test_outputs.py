@@ -6,6 +6,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -61,6 +62,59 @@ def test_the_next_run_completes_a_replacement_that_was_killed_between_renames(tm
     prepare_outputs(*targets)
     assert [t.read_text() for t in targets] == ["new x", "new f", "new d"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["daily.csv", "funnel.json", "x.parquet"]
+
+
+def test_a_rename_that_fails_midway_puts_the_whole_old_set_back_and_names_the_output(tmp_path, monkeypatch):
+    """A replacement that fails after some renames (an output another process holds, a file system
+    error) used to leave the new files beside the old ones; now the old set comes back, all of it."""
+    targets = [tmp_path / "metrics.json", tmp_path / "summary.json", tmp_path / "sample_paths.npz",
+               tmp_path / "tables"]
+    _write_set(targets, ["old m", "old s", "old p", None])
+    targets.insert(0, tmp_path / "episodes.csv")  # an output the old set did not have: it must not appear
+    real, victim = os.replace, tmp_path / "sample_paths.npz"
+
+    def refuse_the_third(src, dst):
+        if Path(dst) == victim and ".tmp" in Path(src).name:
+            raise PermissionError(1, "Operation not permitted", str(dst))
+        return real(src, dst)
+
+    monkeypatch.setattr(os, "replace", refuse_the_third)
+    with pytest.raises(UserError, match=r"sample_paths\.npz: could not be replaced .*previous outputs are kept"):
+        _write_set(targets, ["new e", "new m", "new s", "new p", None])
+    monkeypatch.setattr(os, "replace", real)
+    assert [t.read_text() for t in targets[1:4]] == ["old m", "old s", "old p"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["metrics.json", "sample_paths.npz", "summary.json",
+                                                           "tables"]  # no temporary, no journal left
+
+
+def _chattr(path: Path, flag: str) -> bool:
+    return subprocess.run(["chattr", flag, str(path)], capture_output=True).returncode == 0
+
+
+def test_an_immutable_output_is_refused_before_the_work_and_before_any_rename(tmp_path):
+    targets = [tmp_path / "a.json", tmp_path / "b.npz", tmp_path / "c.csv"]
+    _write_set(targets, ["old a", "old b", "old c"])
+    if not _chattr(targets[1], "+i"):
+        pytest.skip("cannot set the immutable attribute here (chattr, root, a file system that keeps it)")
+    try:
+        with pytest.raises(UserError, match=r"b\.npz: this output cannot be replaced .*immutable"):
+            prepare_outputs(*targets)  # a stage's first step: before any work
+        with pytest.raises(UserError, match=r"b\.npz: this output cannot be replaced"):
+            _write_set(targets, ["new a", "new b", "new c"])
+    finally:
+        _chattr(targets[1], "-i")
+    assert [t.read_text() for t in targets] == ["old a", "old b", "old c"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json", "b.npz", "c.csv"]
+
+
+def test_a_reader_refuses_a_set_whose_replacement_was_interrupted(tmp_path):
+    from common.contracts import evaluation
+
+    out = tmp_path / "results" / "evaluate"
+    out.mkdir(parents=True)
+    journal_path(evaluation.paths(out)).write_text(json.dumps({"pairs": []}))
+    with pytest.raises(UserError, match=r"\.metrics\.journal: the outputs beside it are half replaced"):
+        evaluation.read(out)
 
 
 def test_temp_files_of_dead_writers_are_removed_and_live_ones_kept(tmp_path):

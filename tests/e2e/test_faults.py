@@ -298,3 +298,23 @@ def test_a_corrupted_intermediate_is_one_line_naming_it_and_changes_nothing(ws, 
         assert snapshot(ws) == before
     finally:
         path.write_bytes(saved)
+
+
+def test_an_output_that_cannot_be_replaced_is_refused_before_the_work_and_the_set_stays_whole(ws):
+    """`chattr +i results/evaluate/sample_paths.npz` used to let the evaluation rename three of its five
+    outputs, exit naming a temporary file, and fail the same way on every rerun; the report then read the mix."""
+    victim = ws / "results/evaluate/sample_paths.npz"
+    if os.geteuid() != 0 or not _immutable(victim, True):
+        pytest.skip("cannot make a file immutable here (needs root and chattr)")
+    try:
+        before = snapshot(ws)
+        t0 = time.monotonic()
+        r = run(["python", "-m", "sim.evaluate", "--episodes", "3"], cwd=ws, check=False)
+        elapsed = time.monotonic() - t0
+    finally:
+        _immutable(victim, False)
+    assert_clean_failure(r, "results/evaluate/sample_paths.npz", "cannot be replaced")
+    assert elapsed < 30, f"failed after {elapsed:.0f} s: the check must come before the episodes"
+    assert snapshot(ws) == before and temp_leftovers(ws) == []
+    r = run(["python", "-m", "reports.report_results"], cwd=ws, check=False)
+    assert r.returncode == 0, r.stderr  # the set is whole: the report reads it
