@@ -29,6 +29,7 @@ changes them.
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import re
@@ -250,9 +251,13 @@ def atomic_outputs(*paths: str | Path) -> Iterator[list[Path]]:
         _remove(tmp)
     try:
         yield temps
-    except BaseException:
+    except BaseException as exc:
         for tmp in temps:
             _remove(tmp)
+        if isinstance(exc, OSError) and exc.errno == errno.ENOSPC:  # a write() names no file: say which
+            raise UserError(f"{targets[0].parent}: no space left on the device while writing "
+                            f"{', '.join(str(t) for t in targets)}; the previous outputs are kept (free some "
+                            "space and rerun)") from None
         raise
     missing = [str(t) for t, tmp in zip(targets, temps) if not tmp.exists()]
     if missing:

@@ -107,6 +107,19 @@ def test_an_immutable_output_is_refused_before_the_work_and_before_any_rename(tm
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json", "b.npz", "c.csv"]
 
 
+def test_a_full_disk_while_writing_names_the_outputs_and_keeps_the_old_ones(tmp_path):
+    import errno
+
+    targets = [tmp_path / "a.json", tmp_path / "b.csv"]
+    _write_set(targets, ["old a", "old b"])
+    with pytest.raises(UserError, match=r"no space left on the device while writing .*a\.json, .*b\.csv"):
+        with atomic_outputs(*targets) as (ta, tb):
+            ta.write_text("new a")
+            raise OSError(errno.ENOSPC, "No space left on device")  # what write() raises: no file name
+    assert [t.read_text() for t in targets] == ["old a", "old b"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json", "b.csv"]
+
+
 def test_a_reader_refuses_a_set_whose_replacement_was_interrupted(tmp_path):
     from common.contracts import evaluation
 

@@ -318,3 +318,25 @@ def test_an_output_that_cannot_be_replaced_is_refused_before_the_work_and_the_se
     assert snapshot(ws) == before and temp_leftovers(ws) == []
     r = run(["python", "-m", "reports.report_results"], cwd=ws, check=False)
     assert r.returncode == 0, r.stderr  # the set is whole: the report reads it
+
+
+def test_a_full_disk_is_one_line_naming_the_outputs_and_keeps_the_old_ones(ws, tmp_path):
+    """A small tmpfs mounted over results/evaluate, with room for the old outputs and little more: the
+    evaluation's write fails with ENOSPC, which used to print Errno 28 with no file name."""
+    folder = ws / "results/evaluate"
+    saved = tmp_path / "saved"
+    shutil.copytree(folder, saved)
+    size = sum(p.stat().st_size for p in saved.rglob("*") if p.is_file())
+    pages = (size // 4096) + len(list(saved.rglob("*"))) + 8  # the old set, one page per file, and a little
+    if os.geteuid() != 0 or subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={pages * 4096}", "tmpfs",
+                                            str(folder)], capture_output=True).returncode != 0:
+        pytest.skip("cannot mount a small tmpfs here (needs root)")
+    try:
+        for p in saved.iterdir():
+            (shutil.copytree if p.is_dir() else shutil.copy2)(p, folder / p.name)
+        before = snapshot(ws)
+        r = run(["python", "-m", "sim.evaluate", "--episodes", "3"], cwd=ws, check=False)
+        assert_clean_failure(r, "results/evaluate", "no space left on the device")
+        assert snapshot(ws) == before and temp_leftovers(ws) == []
+    finally:
+        subprocess.run(["umount", str(folder)], capture_output=True)
