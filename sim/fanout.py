@@ -136,10 +136,34 @@ def fanout_task(fn: Callable, item: Any, shared: Any) -> Any:
     return fn(item, shared)
 
 
+class _Lines:
+    """Progress as one line per finished task, for output that is not a terminal (a bar's carriage returns
+    would run into the workers' relayed lines in a log)."""
+
+    def __init__(self, label: str, total: int):
+        import time
+
+        self.label, self.total, self.n, self.t0, self.clock = label, total, 0, time.monotonic(), time.monotonic
+
+    def update(self, k: int = 1) -> None:
+        self.n += k
+        print(f"{self.label}: {self.n}/{self.total} done after {self.clock() - self.t0:.0f} s", file=sys.stderr,
+              flush=True)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        pass
+
+
 def _bar(label: str | None, total: int):
-    """A progress bar of finished tasks on stderr (none without a label)."""
+    """Progress of finished tasks on stderr: a tqdm bar on a terminal, a line per task otherwise (none
+    without a label)."""
     from tqdm import tqdm
 
+    if label is not None and not sys.stderr.isatty():
+        return _Lines(label, total)
     return tqdm(total=total, desc=label, unit="task", file=sys.stderr, disable=label is None, mininterval=5,
                 dynamic_ncols=True)
 

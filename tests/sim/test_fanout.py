@@ -79,7 +79,7 @@ def test_the_workers_lines_reach_the_stage_whole_without_colour_codes_or_folding
     for seed in (1, 2, 3, 4):
         for it in range(3):
             assert f"[1000] it {it + 1}/3 seed {seed} wait 0.{seed}{it} min" in proc.stderr, proc.stderr
-    assert "runs: 100%" in proc.stderr and "4/4" in proc.stderr
+    assert "runs: 4/4 done after" in proc.stderr  # not a terminal: a line per finished task, not a bar
 
 
 def test_ray_leaves_print_alone_so_a_stages_functions_still_pickle():
