@@ -213,7 +213,8 @@ def _local_path(value: str, param: str, what: str) -> Path:
     if not path.exists():
         raise UserError(f"{param}: {what} not found: {path}")
     if not path.is_file():
-        raise UserError(f"{param}: expected a file ({what}), got a directory: {path}")
+        kind = "a directory" if path.is_dir() else "a device, pipe or socket, not a regular file"
+        raise UserError(f"{param}: expected a file ({what}), got {kind}: {path}")
     return path
 
 

@@ -49,6 +49,11 @@ def bins_text(bins: tuple[tuple[int, int], ...]) -> str:
     return f"{len(bins)} bin{'s' if len(bins) > 1 else ''} {clock(bins[0][0])}-{clock(bins[-1][1])}"
 
 
+#: The most passengers an episode may expect: the simulator keeps about 40 bytes per passenger in every
+#: episode of a batch (eight in training), so this is about 3 GiB a batch; the paper's episode has 46,377.
+MAX_EXPECTED_ARRIVALS = 10_000_000
+
+
 def check_horizon(horizon_s: int, span_s: int | None, bins: tuple[tuple[int, int], ...]) -> int:
     """``horizon_s``, or a one-line UserError naming it, the span and the bins where it runs past them."""
     if span_s is not None and horizon_s > span_s:
@@ -101,8 +106,16 @@ class Scenario(TimeBins):
         return bins_text(self.bins)
 
     def check_horizon(self, horizon_s: int) -> int:
-        """``horizon_s``, or a one-line UserError where it runs past the span of a multi-bin model."""
-        return check_horizon(horizon_s, self.span_s, self.bins)
+        """``horizon_s``, or a one-line UserError where it runs past the span of a multi-bin model, or where
+        its episodes would expect more passengers than :data:`MAX_EXPECTED_ARRIVALS`."""
+        horizon_s = check_horizon(horizon_s, self.span_s, self.bins)
+        expected = self.expected_arrivals(horizon_s)
+        if not expected <= MAX_EXPECTED_ARRIVALS:
+            raise UserError(f"the demand model's arrival rates give {expected:,.0f} expected passengers per "
+                            f"{horizon_s} s episode; at most {MAX_EXPECTED_ARRIVALS:,} can be simulated (each costs "
+                            "about 40 bytes in every episode of a batch; the paper's episode has 46,377): check "
+                            "the model's arrival_rate_per_s.csv, or shorten sim.horizon_s")
+        return horizon_s
 
     def bin_of_step(self, t: np.ndarray) -> np.ndarray:
         """The bin index of each episode step in ``t``."""

@@ -79,6 +79,15 @@ def _csv(path, columns: tuple[str, ...] = (), **kw) -> pl.DataFrame:
     return df
 
 
+def _complete(df: pl.DataFrame, path, columns: list[str]) -> pl.DataFrame:
+    """``df``, or a UserError where a row lacks a value in ``columns`` (a file cut short mid-line)."""
+    for c in columns:
+        if (missing := df[c].null_count()):
+            raise UserError(f"{path}: {missing} row(s) without a value in column {c!r} (the file cut short?); "
+                            "rerun the fit stage")
+    return df
+
+
 def read() -> Fits:
     return Fits(
         funnel=read_json(paths.FUNNEL),
@@ -89,7 +98,8 @@ def read() -> Fits:
         fit_zones=_csv(paths.FIT_ZONES, ("LocationID", "zone", "rank", "selected", "flag"),
                        schema_overrides=TEST_DTYPES),
         fit_daily=_csv(paths.FIT_DAILY, ("LocationID",), try_parse_dates=True),
-        qq=_csv(paths.FIT_QQ, tuple(QQ_DTYPES), schema_overrides=QQ_DTYPES).with_columns(pl.col("date").fill_null("")),
+        qq=_complete(_csv(paths.FIT_QQ, tuple(QQ_DTYPES), schema_overrides=QQ_DTYPES), paths.FIT_QQ,
+                     [c for c in QQ_DTYPES if c != "date"]).with_columns(pl.col("date").fill_null("")),
         selection=read_json(paths.FIT_SELECTED),
         holdout=read_json(paths.FIT_HOLDOUT),
         bins=_csv(paths.FIT_BINS, BIN_COLUMNS, schema_overrides=BIN_DTYPES),

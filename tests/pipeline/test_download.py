@@ -404,3 +404,12 @@ def test_cli_bad_input_exits_2_with_one_line(tmp_path):
     assert r.returncode == 2
     assert r.stderr.startswith("error: data.local.trips: trips parquet not found") and missing in r.stderr
     assert "Traceback" not in r.stderr and no_raw(tmp_path)
+
+
+def test_a_local_path_that_is_not_a_regular_file_is_named_for_what_it_is(tmp_path):
+    from pipeline.download import _local_path
+
+    with pytest.raises(UserError, match=r"data.local.trips: expected a file \(trips\), got a directory"):
+        _local_path(str(tmp_path), "data.local.trips", "trips")
+    with pytest.raises(UserError, match=r"got a device, pipe or socket, not a regular file: /dev/zero"):
+        _local_path("/dev/zero", "data.local.trips", "trips")

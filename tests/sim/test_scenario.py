@@ -148,3 +148,15 @@ def test_writer_and_reader_round_trip_every_field(tmp_path):
     np.testing.assert_allclose(back.distance, model.distance, atol=5e-5)
     np.testing.assert_array_equal(back.pickups, model.pickups)
     assert back.info["note"] == "round trip" and back.speed_mph == model.speed_mph
+
+
+def test_rates_that_would_expect_millions_of_passengers_per_episode_are_refused_up_front():
+    """A lambda of 1e6 per pair used to reach the sampler and fail there with its ValueError."""
+    import dataclasses
+
+    sc = paper_like_scenario()
+    assert sc.check_horizon(36_000) == 36_000  # the paper's regime: about 46,000 passengers
+    huge = dataclasses.replace(sc, lam=np.full_like(sc.lam, 1e6))
+    with pytest.raises(UserError, match=r"expected passengers per 36000 s episode; at most 10,000,000") as ei:
+        huge.check_horizon(36_000)
+    assert "\n" not in str(ei.value)
