@@ -276,6 +276,10 @@ def atomic_outputs(*paths: str | Path) -> Iterator[list[Path]]:
         _write_journal(journal, pairs)
     try:
         _replace_set(pairs)
-    finally:
+    except UserError:  # the old set is back: nothing for a next run to complete
         if len(pairs) > 1:
             journal.unlink(missing_ok=True)
+        raise
+    # Only now: interrupted (Ctrl-C) between two renames, the journal stays for the next run to complete.
+    if len(pairs) > 1:
+        journal.unlink()

@@ -87,6 +87,26 @@ def test_a_rename_that_fails_midway_puts_the_whole_old_set_back_and_names_the_ou
                                                            "tables"]  # no temporary, no journal left
 
 
+def test_an_interrupt_between_two_renames_leaves_the_journal_and_the_next_run_completes_the_set(tmp_path,
+                                                                                                   monkeypatch):
+    targets = [tmp_path / "a.json", tmp_path / "b.csv", tmp_path / "c.npz"]
+    _write_set(targets, ["old a", "old b", "old c"])
+    real = os.replace
+
+    def interrupt_at_b(src, dst):
+        if Path(dst) == targets[1] and ".tmp" in Path(src).name:
+            raise KeyboardInterrupt  # Ctrl-C under dvc, between the first rename and the second
+        return real(src, dst)
+
+    monkeypatch.setattr(os, "replace", interrupt_at_b)
+    with pytest.raises(KeyboardInterrupt):
+        _write_set(targets, ["new a", "new b", "new c"])
+    monkeypatch.setattr(os, "replace", real)
+    assert journal_path(targets).exists()  # the mix on disk is recorded, not forgotten
+    prepare_outputs(*targets)
+    assert [t.read_text() for t in targets] == ["new a", "new b", "new c"]
+
+
 def _chattr(path: Path, flag: str) -> bool:
     return subprocess.run(["chattr", flag, str(path)], capture_output=True).returncode == 0
 
