@@ -16,7 +16,7 @@ import polars as pl
 
 from common import paths
 from common.errors import UserError
-from common.io import read_json
+from common.io import read_json, read_table
 
 # -------------------------------------------------------------------- zones
 #: ``results/zones/distances.csv``: both distance readings between every two zones of the network.
@@ -66,19 +66,6 @@ class Fits:
     bins: pl.DataFrame
 
 
-def _csv(path, columns: tuple[str, ...] = (), **kw) -> pl.DataFrame:
-    """A CSV table; a missing, truncated or malformed one is one line naming the file."""
-    try:
-        df = pl.read_csv(path, **kw)
-    except FileNotFoundError:
-        raise UserError(f"{path}: not found (run the stage that writes it)") from None
-    except (pl.exceptions.PolarsError, OSError) as exc:
-        raise UserError(f"{path}: not a readable table ({' '.join(str(exc).split())[:200]})") from None
-    if missing := [c for c in columns if c not in df.columns]:
-        raise UserError(f"{path}: missing column(s) {', '.join(missing)}")
-    return df
-
-
 def _complete(df: pl.DataFrame, path, columns: list[str]) -> pl.DataFrame:
     """``df``, or a UserError where a row lacks a value in ``columns`` (a file cut short mid-line)."""
     for c in columns:
@@ -91,16 +78,16 @@ def _complete(df: pl.DataFrame, path, columns: list[str]) -> pl.DataFrame:
 def read() -> Fits:
     return Fits(
         funnel=read_json(paths.FUNNEL),
-        daily_counts=_csv(paths.DAILY_COUNTS, ("date",), try_parse_dates=True),
+        daily_counts=read_table(paths.DAILY_COUNTS, ("date",), try_parse_dates=True),
         zones_summary=read_json(paths.ZONES_SUMMARY),
-        zones=_csv(paths.ZONES_TABLE, ("LocationID", "lat", "lon", "in_network")),
-        distances=_csv(DISTANCES, DISTANCE_COLUMNS),
-        fit_zones=_csv(paths.FIT_ZONES, ("LocationID", "zone", "rank", "selected", "flag"),
+        zones=read_table(paths.ZONES_TABLE, ("LocationID", "lat", "lon", "in_network")),
+        distances=read_table(DISTANCES, DISTANCE_COLUMNS),
+        fit_zones=read_table(paths.FIT_ZONES, ("LocationID", "zone", "rank", "selected", "flag"),
                        schema_overrides=TEST_DTYPES),
-        fit_daily=_csv(paths.FIT_DAILY, ("LocationID",), try_parse_dates=True),
-        qq=_complete(_csv(paths.FIT_QQ, tuple(QQ_DTYPES), schema_overrides=QQ_DTYPES), paths.FIT_QQ,
+        fit_daily=read_table(paths.FIT_DAILY, ("LocationID",), try_parse_dates=True),
+        qq=_complete(read_table(paths.FIT_QQ, tuple(QQ_DTYPES), schema_overrides=QQ_DTYPES), paths.FIT_QQ,
                      [c for c in QQ_DTYPES if c != "date"]).with_columns(pl.col("date").fill_null("")),
         selection=read_json(paths.FIT_SELECTED),
         holdout=read_json(paths.FIT_HOLDOUT),
-        bins=_csv(paths.FIT_BINS, BIN_COLUMNS, schema_overrides=BIN_DTYPES),
+        bins=read_table(paths.FIT_BINS, BIN_COLUMNS, schema_overrides=BIN_DTYPES),
     )

@@ -110,15 +110,16 @@ def test_too_many_top_zones_is_an_error():
 
 def test_a_qq_table_cut_mid_line_is_one_line_naming_it(tmp_path):
     """A qq.csv cut short used to give a report without a word: its last row's missing values read as nulls."""
-    from common.contracts.fits import QQ_DTYPES, _complete, _csv
+    from common.contracts.fits import QQ_DTYPES, _complete
+    from common.io import read_table
     from common.errors import UserError
 
     path = tmp_path / "qq.csv"
     path.write_text("LocationID,date,p,exponential_s,empirical_s\n236,,0.5,4.1,4.0\n236,,0.6,5.2,5.0\n")
-    whole = _complete(_csv(path, tuple(QQ_DTYPES), schema_overrides=QQ_DTYPES), path, ["p", "exponential_s",
+    whole = _complete(read_table(path, tuple(QQ_DTYPES), schema_overrides=QQ_DTYPES), path, ["p", "exponential_s",
                                                                                           "empirical_s"])
     assert whole.height == 2
     path.write_text("LocationID,date,p,exponential_s,empirical_s\n236,,0.5,4.1,4.0\n236,,0.6")
     with pytest.raises(UserError, match=r"qq.csv: 1 row\(s\) without a value in column 'exponential_s'"):
-        _complete(_csv(path, tuple(QQ_DTYPES), schema_overrides=QQ_DTYPES), path, ["p", "exponential_s",
+        _complete(read_table(path, tuple(QQ_DTYPES), schema_overrides=QQ_DTYPES), path, ["p", "exponential_s",
                                                                                    "empirical_s"])
