@@ -128,7 +128,14 @@ def _init(workers: int, address: str | None) -> None:
         ray.init(num_cpus=workers, include_dashboard=False, configure_logging=False,
                  object_store_memory=OBJECT_STORE_BYTES, log_to_driver=True)
     else:
-        ray.init(address=cluster, configure_logging=False, log_to_driver=True)
+        from common.errors import UserError
+
+        try:
+            ray.init(address=cluster, configure_logging=False, log_to_driver=True)
+        except (ConnectionError, RuntimeError, ValueError) as exc:  # e.g. "auto" where no cluster runs
+            reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:200]
+            raise UserError(f"{'ray.address' if address else 'RAY_ADDRESS'} {cluster!r}: Ray could not join it "
+                            f"({reason})") from None
 
 
 def fanout_task(fn: Callable, item: Any, shared: Any) -> Any:
