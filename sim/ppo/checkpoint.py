@@ -76,7 +76,10 @@ def load(path: Path) -> dict:
         blob = torch.load(path, map_location="cpu", weights_only=True)
     except FileNotFoundError:
         raise
-    except (RuntimeError, EOFError, ValueError, pickle.UnpicklingError, zipfile.BadZipFile, OSError) as exc:
+    # torch.load is a parser: on bytes that are not a torch file it fails in many ways (zip errors, an
+    # unpickler's IndexError or KeyError on a random stream), and every one of them means the file is unreadable.
+    except (RuntimeError, EOFError, ValueError, pickle.UnpicklingError, zipfile.BadZipFile, OSError, IndexError,
+            KeyError, TypeError, AttributeError, OverflowError, MemoryError) as exc:
         reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:160]
         raise UserError(f"{path}: not a readable policy or checkpoint file ({reason}); delete it and rerun the "
                         "stage that writes it") from None

@@ -131,8 +131,10 @@ def full(ws):
 
 
 def temp_prefixes(declared: list[str]) -> list[str]:
-    """Where common.io.atomic_outputs writes an output before renaming it (``dir/.stem.tmpPID...``)."""
-    return [os.path.join(os.path.dirname(d), f".{os.path.splitext(os.path.basename(d))[0]}.tmp") for d in declared]
+    """Where common.io.atomic_outputs writes an output before renaming it (``dir/.stem.tmpPID...``), and where
+    it moves the old version aside until the new set is in place (``dir/.stem.oldPID...``, deleted then)."""
+    return [os.path.join(os.path.dirname(d), f".{os.path.splitext(os.path.basename(d))[0]}.{tag}")
+            for d in declared for tag in ("tmp", "old")]
 
 
 def test_every_stage_reads_only_what_its_deps_declare(full):

@@ -2,8 +2,7 @@
 
 from __future__ import annotations
 
-import os
-
+import numpy as np
 import pytest
 import torch
 
@@ -22,13 +21,13 @@ def test_a_whole_file_loads(good):
     assert checkpoint.load(good)["agent"]["w"][-1] == 999
 
 
-@pytest.mark.parametrize("damage", ["truncated", "random", "empty", "pickled list"])
+@pytest.mark.parametrize("damage", ["truncated", "empty", "pickled list", *(f"random {k}" for k in range(20))])
 def test_a_damaged_file_is_one_user_error_naming_it(good, damage):
     data = good.read_bytes()
     if damage == "truncated":
         good.write_bytes(data[: len(data) // 2])
-    elif damage == "random":
-        good.write_bytes(os.urandom(len(data)))
+    elif damage.startswith("random"):  # seeded: random bytes fail torch.load in many ways, each one a case
+        good.write_bytes(np.random.default_rng(int(damage.split()[1])).bytes(len(data)))
     elif damage == "empty":
         good.write_bytes(b"")
     else:
