@@ -9,7 +9,8 @@ import pytest
 
 from common.paths import PAPER_DIR
 
-__all__ = ["CHROMIUM", "PAPER_DIR", "REAL_DIR", "REPO", "SHARED", "requires_chromium", "requires_real"]
+__all__ = ["CHROMIUM", "PAPER_DIR", "REAL_DIR", "REPO", "SHARED", "make_immutable", "requires_chromium",
+           "requires_real"]
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
@@ -33,3 +34,15 @@ def stage_error(main, capsys) -> str:
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
     return err
+
+
+def make_immutable(path: Path, on: bool) -> bool:
+    """Make ``path`` unwritable even for root (chattr +i), or by mode bits for other users; undo it with
+    ``on=False``. False where chattr fails (no such tool, or a file system without the attribute)."""
+    import os
+    import subprocess
+
+    if os.geteuid() != 0:
+        path.chmod(0o555 if on else 0o755)
+        return True
+    return subprocess.run(["chattr", "+i" if on else "-i", str(path)], capture_output=True).returncode == 0

@@ -12,7 +12,7 @@ import pytest
 
 from common.errors import UserError, stage_lock
 from common.outputs import atomic_outputs, journal_path, prepare_outputs, temp_sibling
-from tests.helpers import REPO
+from tests.helpers import REPO, make_immutable
 
 
 def _write_set(targets, texts):
@@ -107,14 +107,10 @@ def test_an_interrupt_between_two_renames_leaves_the_journal_and_the_next_run_co
     assert [t.read_text() for t in targets] == ["new a", "new b", "new c"]
 
 
-def _chattr(path: Path, flag: str) -> bool:
-    return subprocess.run(["chattr", flag, str(path)], capture_output=True).returncode == 0
-
-
 def test_an_immutable_output_is_refused_before_the_work_and_before_any_rename(tmp_path):
     targets = [tmp_path / "a.json", tmp_path / "b.npz", tmp_path / "c.csv"]
     _write_set(targets, ["old a", "old b", "old c"])
-    if not _chattr(targets[1], "+i"):
+    if os.geteuid() != 0 or not make_immutable(targets[1], True):  # the attribute, not mode bits
         pytest.skip("cannot set the immutable attribute here (chattr, root, a file system that keeps it)")
     try:
         with pytest.raises(UserError, match=r"b\.npz: this output cannot be replaced .*immutable"):
@@ -122,7 +118,7 @@ def test_an_immutable_output_is_refused_before_the_work_and_before_any_rename(tm
         with pytest.raises(UserError, match=r"b\.npz: this output cannot be replaced"):
             _write_set(targets, ["new a", "new b", "new c"])
     finally:
-        _chattr(targets[1], "-i")
+        make_immutable(targets[1], False)
     assert [t.read_text() for t in targets] == ["old a", "old b", "old c"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json", "b.npz", "c.csv"]
 

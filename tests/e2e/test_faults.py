@@ -29,6 +29,7 @@ import pytest
 import yaml
 
 from common.io import sha256_file
+from tests.helpers import make_immutable
 from tests.workspace import dvc, env, make_workspace, run, set_dotted
 
 pytestmark = pytest.mark.slow
@@ -238,28 +239,26 @@ def test_a_rerun_is_refused_while_the_stage_of_a_killed_dvc_still_runs(ws):
     assert snapshot(ws) == before
 
 
-def _immutable(path: Path, on: bool) -> bool:
-    """Make ``path`` unwritable even for root (chattr), or by mode bits for other users."""
-    if os.geteuid() != 0:
-        path.chmod(0o555 if on else 0o755)
-        return True
-    r = subprocess.run(["chattr", "+i" if on else "-i", str(path)], capture_output=True)
-    return r.returncode == 0
-
-
-def test_read_only_output_folder_fails_before_the_work_and_keeps_outputs(ws):
-    folder = ws / "results/evaluate"
-    if not _immutable(folder, True):
-        pytest.skip("cannot make a folder read-only here (chattr unavailable)")
+def _evaluate_with_locked(ws: Path, locked: Path) -> tuple[subprocess.CompletedProcess, dict]:
+    """Run a short evaluation with ``locked`` made immutable (it must be, or the caller skips first); the
+    result and the outputs' snapshot from before. The refusal must come before the episodes."""
     try:
         before = snapshot(ws)
         t0 = time.monotonic()
         r = run(["python", "-m", "sim.evaluate", "--episodes", "3"], cwd=ws, check=False)
         elapsed = time.monotonic() - t0
     finally:
-        _immutable(folder, False)
-    assert_clean_failure(r, "results/evaluate", "not writable")
+        make_immutable(locked, False)
     assert elapsed < 30, f"failed after {elapsed:.0f} s: the check must come before the episodes"
+    return r, before
+
+
+def test_read_only_output_folder_fails_before_the_work_and_keeps_outputs(ws):
+    folder = ws / "results/evaluate"
+    if not make_immutable(folder, True):
+        pytest.skip("cannot make a folder read-only here (chattr unavailable)")
+    r, before = _evaluate_with_locked(ws, folder)
+    assert_clean_failure(r, "results/evaluate", "not writable")
     assert snapshot(ws) == before
 
 
@@ -304,17 +303,10 @@ def test_an_output_that_cannot_be_replaced_is_refused_before_the_work_and_the_se
     """`chattr +i results/evaluate/sample_paths.npz` used to let the evaluation rename three of its five
     outputs, exit naming a temporary file, and fail the same way on every rerun; the report then read the mix."""
     victim = ws / "results/evaluate/sample_paths.npz"
-    if os.geteuid() != 0 or not _immutable(victim, True):
+    if os.geteuid() != 0 or not make_immutable(victim, True):
         pytest.skip("cannot make a file immutable here (needs root and chattr)")
-    try:
-        before = snapshot(ws)
-        t0 = time.monotonic()
-        r = run(["python", "-m", "sim.evaluate", "--episodes", "3"], cwd=ws, check=False)
-        elapsed = time.monotonic() - t0
-    finally:
-        _immutable(victim, False)
+    r, before = _evaluate_with_locked(ws, victim)
     assert_clean_failure(r, "results/evaluate/sample_paths.npz", "cannot be replaced")
-    assert elapsed < 30, f"failed after {elapsed:.0f} s: the check must come before the episodes"
     assert snapshot(ws) == before and temp_leftovers(ws) == []
     r = run(["python", "-m", "reports.report_results"], cwd=ws, check=False)
     assert r.returncode == 0, r.stderr  # the set is whole: the report reads it
