@@ -1,9 +1,10 @@
 """Replacing a stage's outputs as one unit, and checking first that it can be done.
 
 A stage writes all of its outputs through :func:`atomic_outputs`. Every
-output gets a temporary sibling (``dir/.stem.tmp<PID>suffix``); only when the
-whole block has succeeded are they moved into place, so a stage that fails
-leaves the previous outputs untouched.
+output gets a temporary sibling (``dir/.stem.tmp<PID>suffix``), or a temporary
+in a scratch folder of the stage's own on the same file system (training, whose
+temporaries live for minutes); only when the whole block has succeeded are they
+moved into place, so a stage that fails leaves the previous outputs untouched.
 
 Moving several files is several renames, and a kill can fall between two of
 them. So before the first rename a *journal* listing every (temporary,
@@ -235,19 +236,32 @@ def move_into(src: Path, tmp: Path) -> None:
     os.replace(src, tmp)
 
 
+def _temporaries(targets: list[Path], scratch: Path | None) -> list[Path]:
+    """The temporary paths of ``targets``: siblings, or in ``scratch`` where it is on the same file system
+    as every target (a rename cannot cross file systems)."""
+    for target in targets:
+        target.parent.mkdir(parents=True, exist_ok=True)
+    if scratch is not None:
+        scratch.mkdir(parents=True, exist_ok=True)
+        _remove_stale_temps(scratch)
+        if all(os.stat(scratch).st_dev == os.stat(t.parent).st_dev for t in targets):
+            return [scratch / f".{t.stem}.{i}.tmp{os.getpid()}{t.suffix}" for i, t in enumerate(targets)]
+    return [temp_sibling(t) for t in targets]
+
+
 @contextlib.contextmanager
-def atomic_outputs(*paths: str | Path) -> Iterator[list[Path]]:
+def atomic_outputs(*paths: str | Path, scratch: Path | None = None) -> Iterator[list[Path]]:
     """Yield temporary paths for ``paths``; move them all into place, as one unit, on success.
 
     A temporary path may be written as a file or created as a directory.
     On an exception every temporary path is removed and the targets are left
-    untouched.
+    untouched. ``scratch``: a folder for the temporaries instead of the targets' own (outside a DVC
+    output, so that a run killed while it writes leaves that output as it was).
     """
     targets = [Path(p) for p in paths]
     prepare_outputs(*targets)
-    temps = [temp_sibling(p) for p in targets]
-    for target, tmp in zip(targets, temps):
-        target.parent.mkdir(parents=True, exist_ok=True)
+    temps = _temporaries(targets, scratch)
+    for tmp in temps:
         _remove(tmp)
     try:
         yield temps

@@ -16,6 +16,11 @@ read by the policy (:mod:`sim.policies.ppo`), the sweep and the results report.
 * ``summary.json``: written when the run is complete: ``state`` (:data:`STATE_KEYS`), ``baseline``
   (MaxWeight on the validation episodes), ``digest``, ``finished``.
 
+``<root's parent>/.training/<root's name>/.../seed_<s>.run-<digest>/``: where a run of new settings trains
+until it has finished (:func:`work_stem`), outside the stage's DVC outputs, so that a killed run leaves
+them as they were (``dvc status`` clean) and its next start resumes there; the temporaries of the
+run's output set lie beside it.
+
 ``dvclive/train/fleet_<m>/seed_<s>/``: DVCLive's log of the train stage's runs, one TSV per curve
 under ``plots/metrics`` (:data:`CURVES`, step = iteration - 1), ``metrics.json`` (the last row) and
 ``params.yaml`` (the run's settings).
@@ -50,6 +55,17 @@ CURVES = ("policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac", "epis
 def run_dir(root: str | Path, fleet: int, seed: int) -> Path:
     """The folder of the training run of (fleet, seed) under ``root``."""
     return Path(root) / f"fleet_{fleet}" / f"seed_{seed}"
+
+
+WORK = ".training"  # the work area's folder, beside the root of the runs' folders
+
+
+def work_stem(root: str | Path, run: str | Path) -> Path:
+    """Where the run in folder ``run`` (under ``root``: ``models/ppo``, ``models/sweep``) trains when its
+    settings are new, less the ``.run-<digest>`` that names the settings: the same path under
+    ``<root's parent>/.training/<root's name>``."""
+    root = Path(root)
+    return root.parent / WORK / root.name / Path(run).relative_to(root)
 
 
 @dataclass(frozen=True)

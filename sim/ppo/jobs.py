@@ -44,6 +44,7 @@ class Job:
     profile: str | None  # the ppo.profile its settings came from (None: the ppo values as written)
     init: str | None = None  # the policy.pt a warm start starts from
     model_dir: str = str(MODEL_DIR)
+    work: str | None = None  # where it trains when its settings are new, less .run-<digest> (contract.work_stem)
 
     @property
     def tag(self) -> str:
@@ -83,7 +84,8 @@ def train_jobs(params, model_dir: Path = MODEL_DIR, models: Path = contract.MODE
     sizes = fleet_sizes(list(fleets or params.eval.fleets), model_dir, params.sim.horizon_s, need_model)
     return [Job("train", m, spec, alpha, s, SCRATCH, config_for(ppo, m, device=device), spec_for(params, m, alpha),
                 str(contract.run_dir(models, m, s)), str(contract.run_dir(live, m, s)), params.sim,
-                params.ppo.profile, model_dir=str(model_dir))
+                params.ppo.profile, model_dir=str(model_dir),
+                work=str(contract.work_stem(models, contract.run_dir(models, m, s))))
             for spec, m in sizes.items() for s in training_seeds(params.seed, ppo.seeds)]
 
 
@@ -101,9 +103,10 @@ def sweep_jobs(params, model_dir: Path = MODEL_DIR, need_model: bool = True, dev
             continue
         for s in training_seeds(params.seed, sw.seeds):
             init = str(contract.policy_path(m, s)) if kind == WARM else None
+            out = contract.run_dir(sweep_contract.alpha_dir(a), m, s)
             jobs.append(Job("sweep", m, spec, a, s, kind, config_for(ppo, m, budget[kind], device=device),
-                            spec_for(params, m, a), str(contract.run_dir(sweep_contract.alpha_dir(a), m, s)), None,
-                            params.sim, params.ppo.profile, init, str(model_dir)))
+                            spec_for(params, m, a), str(out), None, params.sim, params.ppo.profile, init,
+                            str(model_dir), str(contract.work_stem(sweep_contract.MODELS, out))))
     jobs.sort(key=lambda j: -j.config.iterations)
     return jobs
 

@@ -43,6 +43,30 @@ def test_a_directory_output_is_replaced_whole(tmp_path):
     assert sorted(p.name for p in d.iterdir()) == ["inner.txt"]
 
 
+def test_temporaries_in_a_scratch_folder_leave_the_output_folders_alone_until_the_set_is_replaced(tmp_path):
+    """Training's temporaries live for minutes: in a scratch folder outside the outputs, a kill leaves the
+    output folders exactly as they were, and a dead writer's temporaries there are removed by the next run."""
+    out, log, scratch = tmp_path / "models" / "seed_0", tmp_path / "logs" / "seed_0", tmp_path / "work"
+    _write_set([log, out], [None, None])
+    before = sorted(str(p.relative_to(tmp_path)) for p in tmp_path.rglob("*"))
+    with atomic_outputs(log, out, scratch=scratch) as temps:
+        assert all(t.parent == scratch for t in temps) and len(set(temps)) == 2  # two targets named seed_0
+        for t in temps:
+            t.mkdir()
+            (t / "inner.txt").write_text("new")
+        assert sorted(str(p.relative_to(tmp_path)) for p in tmp_path.rglob("*") if scratch not in p.parents
+                      and p != scratch) == before
+    assert (out / "inner.txt").read_text() == (log / "inner.txt").read_text() == "new"
+    assert list(scratch.iterdir()) == []
+    dead = scratch / ".seed_0.0.tmp999999999"  # a killed writer's (no such process)
+    dead.mkdir()
+    with atomic_outputs(log, out, scratch=scratch) as temps:
+        assert not dead.exists()
+        for t in temps:
+            t.write_text("file")
+    assert out.read_text() == "file"
+
+
 def _killed_halfway(targets, texts, renamed: int):
     """The files a run killed after ``renamed`` of its renames leaves: temps, a journal, some targets."""
     pid = 999_999_999  # no such process

@@ -154,9 +154,9 @@ def test_a_killed_worker_is_retried_and_training_ends_as_if_unbroken(tmp_path):
     killed = tmp_path / "killed"
     proc = subprocess.Popen(cmd(killed, 2), cwd=REPO, env=env, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 180
-    found = []  # a new run trains beside its seed's folder until it finishes (sim.train.work_dir)
+    found = []  # a new run trains in the work area until it finishes (sim.train.work_dir)
     while not found and time.time() < deadline and proc.poll() is None:
-        found = list((killed / "fleet_60").glob(".seed_1.run-*/checkpoint.pt"))
+        found = list((tmp_path / ".training" / "killed" / "fleet_60").glob("seed_1.run-*/checkpoint.pt"))
         time.sleep(0.05)
     assert found, "no checkpoint before the deadline"
     ckpt = found[0]

@@ -179,11 +179,12 @@ def test_train_stage_resumes_after_sigkill_and_keeps_the_previous_run_until_it_f
 
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     run = tmp_path / "killed" / f"fleet_{scenario.fleet}" / "seed_0"
+    work = tmp_path / ".training" / "killed" / f"fleet_{scenario.fleet}"  # the work area, outside the outputs
     log_dir = tmp_path / "live_killed" / f"fleet_{scenario.fleet}" / "seed_0"
     params(4)
     previous = subprocess.run(cmd(tmp_path / "killed"), cwd=REPO, env=env, capture_output=True, text=True)
     assert previous.returncode == 0, previous.stderr[-2000:]
-    before = digests(run, log_dir)
+    before = digests(tmp_path / "killed", tmp_path / "live_killed")  # the whole output trees
     assert json.loads((run / "summary.json").read_text())["state"]["iteration"] == 4
 
     params(40)
@@ -191,7 +192,7 @@ def test_train_stage_resumes_after_sigkill_and_keeps_the_previous_run_until_it_f
     deadline = time.time() + 120
     found = []
     while not found and time.time() < deadline and proc.poll() is None:
-        found = list(run.parent.glob(".seed_0.run-*/checkpoint.pt"))
+        found = list(work.glob("seed_0.run-*/checkpoint.pt"))
         time.sleep(0.05)
     assert found, "no checkpoint of the new run before the deadline"
     time.sleep(0.3)
@@ -199,12 +200,14 @@ def test_train_stage_resumes_after_sigkill_and_keeps_the_previous_run_until_it_f
     proc.wait()
     done_before = json.loads(load_checkpoint(found[0])["state"])["iteration"]
     assert done_before < 40, "training finished before it could be killed"
-    assert digests(run, log_dir) == before, "the killed run changed the previous run's files"
+    assert digests(tmp_path / "killed", tmp_path / "live_killed") == before, \
+        "the killed run changed the previous run's outputs, or left files among them"
 
     rerun = subprocess.run(cmd(tmp_path / "killed"), cwd=REPO, env=env, capture_output=True, text=True)
     assert rerun.returncode == 0, rerun.stderr[-2000:]
     assert "resuming from" in rerun.stderr
-    assert not list(run.parent.glob(".seed_0.run-*")), "the finished run's work folder was left behind"
+    assert not list(work.glob("seed_0.run-*")), "the finished run's work folder was left behind"
+    assert not list(work.glob(".*.tmp*")), "the finished run's temporaries were left behind"
     assert json.loads((run / "summary.json").read_text())["state"]["iteration"] == 40
     clean = subprocess.run(cmd(tmp_path / "clean"), cwd=REPO, env=env, capture_output=True, text=True)
     assert clean.returncode == 0, clean.stderr[-2000:]
