@@ -20,6 +20,7 @@ stages:
       - common/contracts/demand_model.py
       - pipeline/__init__.py
       - pipeline/download.py
+      - pipeline/fhvhv.py
       - pipeline/geo.py
       - pipeline/http.py
       - pipeline/samplecity/__init__.py
@@ -40,6 +41,7 @@ stages:
     params:
       - seed
       - data.source
+      - data.service
       - data.year
       - data.month
       - data.months
@@ -61,8 +63,12 @@ stages:
       - common/paths.py
       - common/contracts/__init__.py
       - common/contracts/demand_model.py
+      - common/contracts/modelling_set.py
       - pipeline/__init__.py
       - pipeline/clean.py
+      - pipeline/clean_fhvhv.py
+      - pipeline/fhvhv.py
+      - pipeline/rules.py
       - pipeline/schema.py
       - pipeline/tlc.py
       # one month's file, or the directory of one file per month of data.months
@@ -74,6 +80,8 @@ stages:
       - clean
       # the span of the bins is the pickup window kept; the bins go on to fit in funnel.json
       - demand.bins
+      # the arrival clock: the modelling set's pickup is the request time with request
+      - demand.arrival_time
     outs:
       - data/clean/trips.parquet:
           persist: true
@@ -173,6 +181,7 @@ stages:
       - common/contracts/__init__.py
       - common/contracts/demand_model.py
       - common/contracts/fits.py
+      - common/contracts/modelling_set.py
       - pipeline/__init__.py
       - pipeline/demand.py
       - pipeline/fit.py
@@ -183,6 +192,8 @@ stages:
       - data/clean/trips.parquet
       - data/zones/zones.csv
       - results/fit/selected_zones.json
+      # the service and arrival clock of the trips, for model.json (common/contracts/modelling_set.py)
+      - results/clean/funnel.json
     params:
       - model
       # the fit / held-out split of the recorded trips (recorded_trips.parquet), as pipeline/holdout.py

@@ -8,13 +8,16 @@ borough: Manhattan # borough whose zones form the network
 
 data:
   source: sample   # sample (offline sample city) | tlc (download) | local (files below)
+  service: yellow  # yellow (the paper's taxis) | fhvhv (High Volume FHV: Uber, Lyft, Via, Juno; from 2019-02; tlc or local)
   year: 2019       # the one month's year (2009 to 2100) when months is null
   month: 12        # and its month, 1 to 12
   months:          # several months instead of year/month: ["2019-10", "2019-11", "2019-12"] or "2019-10..2019-12"
   sample_rows: 6896317   # rows of each sample city month (the paper's December 2019 has 6,896,317)
-  urls:            # http(s) URLs of source tlc; trips is a template that may use {year} and {month}
+  urls:            # http(s) URLs of source tlc; the trips templates (yellow: trips, fhvhv: fhvhv_trips) may use {year} and {month}
     trips: 
       https://d37ci6vzurychx.cloudfront.net/trip-data/yellow_tripdata_{year:04d}-{month:02d}.parquet
+    fhvhv_trips: 
+      https://d37ci6vzurychx.cloudfront.net/trip-data/fhvhv_tripdata_{year:04d}-{month:02d}.parquet
     zones: https://d37ci6vzurychx.cloudfront.net/misc/taxi_zones.zip
     lookup: https://d37ci6vzurychx.cloudfront.net/misc/taxi_zone_lookup.csv
   http:
@@ -23,7 +26,7 @@ data:
     retries: 4                # further attempts after a failed one, 0 to 20 (each resumes the partial file)
     backoff_s: 2.0            # wait before retry k: backoff_s * 2**k seconds, >= 0
   local:
-    trips:         # a TLC yellow trips parquet (with data.months: a list, one per month, in order)
+    trips:         # a TLC trips parquet of data.service (with data.months: a list, one per month, in order)
     zones:         # a taxi-zone shapefile (.shp) or its zip
     lookup:        # the taxi-zone lookup CSV
 
@@ -45,13 +48,27 @@ clean:
   - 0.3
   congestion_surcharge:            # the values admitted, in dollars; [0.0, 2.5] also admits trips without it
   - 2.5
-  holiday_cutoff: '2019-12-22'     # keep pickups strictly before this date
-  weekdays:                        # Monday = 0
+  holiday_cutoff: '2019-12-22'     # keep pickups strictly before this date (both services)
+  weekdays:                        # Monday = 0 (both services)
   - 0
   - 1
   - 2
   - 3
   - 4
+  fhvhv:                           # data.service fhvhv: these rules instead of the yellow ones above
+    trip_time_s:                   # [min, max] seconds of trip_time (the 2019 layout: dropoff - pickup), inclusive
+    - 60
+    - 7200
+    trip_miles:                    # [min, max] trip_miles, inclusive; the 2019 seven-column layout has none: not applied
+    - 0.1
+    - 20.0
+    companies:                     # hvfhs_license_num kept: HV0002 Juno, HV0003 Uber, HV0004 Via, HV0005 Lyft
+    - HV0002
+    - HV0003
+    - HV0004
+    - HV0005
+    exclude_shared_matched: false  # drop matched shared rides (shared_match_flag Y; the 2019 layout: SR_Flag 1)
+    exclude_access_a_ride: false   # drop access-a-ride trips (access_a_ride_flag Y; the 2019 layout has no flag)
 demand:
   # time-of-day bins [start, end), contiguous; the rates are constant within a bin. Default: the paper's
   # one 8-9 AM bin. Hourly from 06:00 to 22:00: "06:00..22:00/60m" (start..end/step in minutes).
@@ -59,6 +76,7 @@ demand:
   bins:
   - - 08:00
     - 09:00
+  arrival_time: pickup             # a passenger's arrival: pickup | request (data.service fhvhv, 24-column layout)
 zones:
   metric_crs: EPSG:2263            # planar CRS in which centroids are computed
 

@@ -45,6 +45,10 @@ class Params(Section):
                 self.sim.neighbors > self.fit.top_zones - 1:
             raise ValueError(f"sim.neighbors ({self.sim.neighbors}) must be at most fit.top_zones - 1 "
                              f"({self.fit.top_zones - 1}): a zone's neighbours are the other zones of the network")
+        if self.demand.arrival_time == "request" and self.data.service != "fhvhv":
+            raise ValueError(f"demand.arrival_time is 'request', which only the High Volume FHV records have "
+                             f"(request_datetime, 24-column layout); data.service is {self.data.service!r}: set "
+                             "data.service: fhvhv or demand.arrival_time: pickup")
         if "PPO" in self.eval.policies:
             check_train(self.sim, self.eval, self.ppo)
         check_sweep(self.alpha, self.sim, self.eval, self.ppo)

@@ -53,11 +53,14 @@ import polars as pl
 from common import paths
 from common.errors import UserError, run_main
 from common.io import atomic_outputs, prepare_outputs, read_json, write_json
+from common.contracts import modelling_set
 from common.contracts.demand_model import DAY_S
 from common.params import load
-from pipeline import schema
+from pipeline import clean_fhvhv, schema
 from pipeline.schema import CleanParams, CleanView, DemandParams, clock_seconds, month_label
-from pipeline.tlc import borough_ids, manifest_months, origin_label, read_lookup, scan_trips, trips_names
+from pipeline.rules import Reading, Rule, in_month, kept_columns
+from pipeline.tlc import (borough_ids, manifest_months, manifest_service, origin_label, read_lookup, scan_trips,
+                          trips_names)
 
 STEPS = ("raw", "window", "manhattan", "clean", "before_holiday", "weekdays")
 OUTPUT_COLUMNS = paths.CLEAN_COLUMNS
@@ -73,16 +76,6 @@ class EmptyStep(UserError):
         self.funnel = funnel
 
 
-@dataclass(frozen=True)
-class Rule:
-    """A cleaning rule: its test, and how an empty-step message names it."""
-
-    test: pl.Expr      # true for a row that passes (null: see :func:`rules`)
-    param: str         # the parameter that sets it (or "the rule <name>" for a fixed one)
-    expected: str      # what it admits, in the file's column names
-    value: pl.Expr     # the value it tests, quoted as "found"
-
-
 def _cents(col: str) -> pl.Expr:
     return (pl.col(col) * 100).round(0).cast(pl.Int64)
 
@@ -94,9 +87,6 @@ def _in_cents(col: str, allowed: list[float]) -> pl.Expr:
 def rule_specs(p: CleanParams, year: int, month: int, month_param: str = "data.year/data.month") -> dict[str, Rule]:
     """The named cleaning rules (the module docstring's list); ``month_param`` names the month's parameter."""
     trip_s = (pl.col("tpep_dropoff_datetime") - pl.col("tpep_pickup_datetime")).dt.total_seconds()
-    month_start = dt.datetime(year, month, 1)
-    month_end = dt.datetime(year + month // 12, month % 12 + 1, 1)
-    pickup = pl.col("tpep_pickup_datetime")
     col = pl.col
     return {
         "trip_time": Rule(trip_s.is_between(*p.trip_time_s, closed="both"), "clean.trip_time_s",
@@ -115,18 +105,42 @@ def rule_specs(p: CleanParams, year: int, month: int, month_param: str = "data.y
         **{name: Rule(_in_cents(name, allowed), f"clean.{name}", f"{name} in {allowed}", col(name))
            for name, allowed in (("mta_tax", p.mta_tax), ("improvement_surcharge", p.improvement_surcharge),
                                  ("congestion_surcharge", p.congestion_surcharge))},
-        "in_month": Rule((pickup >= month_start) & (pickup < month_end), month_param,
-                         f"tpep_pickup_datetime in {year}-{month:02d}", pickup.dt.strftime("%Y-%m")),
+        "in_month": in_month(YELLOW_ARRIVAL, year, month, month_param),
     }
 
 
 def rules(p: CleanParams, year: int, month: int) -> dict[str, pl.Expr]:
     """The named cleaning rules as boolean expressions (null counts as a failure)."""
-    return {name: r.test.fill_null(False) for name, r in rule_specs(p, year, month).items()}
+    return tests_of(rule_specs(p, year, month))
+
+
+def tests_of(specs: dict[str, Rule]) -> dict[str, pl.Expr]:
+    return {name: r.test.fill_null(False) for name, r in specs.items()}
+
+
+YELLOW_ARRIVAL = "tpep_pickup_datetime"
+
+
+def yellow_reading(p: CleanParams, path: Path, label: str, year: int, month: int, month_param: str) -> Reading:
+    """One month's yellow file as clean reads it: the appendix's rules, the pickup as the arrival."""
+    trip_s = (pl.col("tpep_dropoff_datetime") - pl.col(YELLOW_ARRIVAL)).dt.total_seconds()
+    return Reading(scan_trips(path, label), YELLOW_ARRIVAL, rule_specs(p, year, month, month_param),
+                   kept_columns(YELLOW_ARRIVAL, "tpep_dropoff_datetime", trip_s, pl.col("trip_distance")))
+
+
+def open_month(p: CleanParams, f: "MonthFile", month_param: str, service: str, arrival_time: str) -> Reading:
+    """The :class:`~pipeline.rules.Reading` of one month's file of ``service`` (data/raw's manifest says which)."""
+    if service == "fhvhv":
+        return clean_fhvhv.reading(p.fhvhv, f.path, f.label, f.year, f.month, month_param, arrival_time)
+    if arrival_time != "pickup":
+        raise UserError(f"{f.label}: demand.arrival_time is {arrival_time!r}, which only the High Volume FHV "
+                        "records have (request_datetime); this is a yellow-taxi month (data.service: yellow): set "
+                        "data.service: fhvhv or demand.arrival_time: pickup")
+    return yellow_reading(p, f.path, f.label, f.year, f.month, month_param)
 
 
 #: The bins whose span clean keeps when no other is given: the paper's one 8-9 AM bin (the default).
-PAPER_BINS = DemandParams(bins=schema.PAPER_BINS)
+PAPER_BINS = DemandParams(bins=schema.PAPER_BINS, arrival_time="pickup")
 PAPER_SPAN = tuple(PAPER_BINS.span)
 
 
@@ -134,22 +148,25 @@ def _time_of_day(seconds: int) -> dt.time:
     return dt.time(seconds // 3600, seconds % 3600 // 60, seconds % 60)
 
 
-def span_mask(span: tuple[str, str]) -> pl.Expr:
-    """Pickup time of day in [start, end) (``end`` may be 24:00, which no time of day reaches)."""
+def span_mask(span: tuple[str, str], arrival: str = YELLOW_ARRIVAL) -> pl.Expr:
+    """Arrival (pickup) time of day in [start, end) (``end`` may be 24:00, which no time of day reaches)."""
     start, end = (clock_seconds(x) for x in span)
-    tod = pl.col("tpep_pickup_datetime").dt.time()
+    tod = pl.col(arrival).dt.time()
     if end == DAY_S:
         return (tod >= _time_of_day(start)).fill_null(False)
     return tod.is_between(_time_of_day(start), _time_of_day(end), closed="left").fill_null(False)
 
 
 def step_masks(p: CleanParams, zone_ids: list[int], year: int, month: int,
-               span: tuple[str, str] = PAPER_SPAN) -> dict[str, pl.Expr]:
-    """Cumulative boolean masks, one per funnel step; ``span``: the pickup times of day kept."""
-    pickup = pl.col("tpep_pickup_datetime")
-    window = span_mask(span)
+               span: tuple[str, str] = PAPER_SPAN, reading: Reading | None = None) -> dict[str, pl.Expr]:
+    """Cumulative boolean masks, one per funnel step; ``span``: the arrival times of day kept; ``reading``: the
+    file's arrival column and rules (default: a yellow file's)."""
+    arrival = reading.arrival if reading is not None else YELLOW_ARRIVAL
+    pickup = pl.col(arrival)
+    window = span_mask(span, arrival)
     borough = (pl.col("PULocationID").is_in(zone_ids) & pl.col("DOLocationID").is_in(zone_ids)).fill_null(False)
-    clean = pl.all_horizontal(list(rules(p, year, month).values()))
+    tests = tests_of(reading.specs) if reading is not None else rules(p, year, month)
+    clean = pl.all_horizontal(list(tests.values()))
     cutoff = dt.date.fromisoformat(p.holiday_cutoff)
     before = (pickup.dt.date() < cutoff).fill_null(False)
     weekday = (pickup.dt.weekday() - 1).is_in(p.weekdays).fill_null(False)  # polars: Monday = 1
@@ -225,6 +242,7 @@ class MonthResult:
     rules: list[dict]
     daily: pl.DataFrame
     empty: str | None
+    meta: dict  # the reading's (the HVFHV layout, the rules it could not apply); empty for a yellow month
 
 
 def window_rows(lf: pl.LazyFrame, window: pl.Expr, label: str) -> tuple[int, pl.DataFrame]:
@@ -244,47 +262,41 @@ def window_rows(lf: pl.LazyFrame, window: pl.Expr, label: str) -> tuple[int, pl.
 
 
 def clean_month(p: CleanParams, zone_ids: list[int], f: MonthFile, borough: str, lookup_label: str,
-                month_param: str = "data.year/data.month", span: tuple[str, str] = PAPER_SPAN) -> MonthResult:
+                month_param: str = "data.year/data.month", span: tuple[str, str] = PAPER_SPAN,
+                service: str = "yellow", arrival_time: str = "pickup") -> MonthResult:
     """The funnel of one month's file: read its window rows (:func:`window_rows`), apply the steps."""
-    masks = step_masks(p, zone_ids, f.year, f.month, span)
-    rule_exprs = rules(p, f.year, f.month)
+    reading = open_month(p, f, month_param, service, arrival_time)
+    masks = step_masks(p, zone_ids, f.year, f.month, span, reading)
+    rule_exprs = tests_of(reading.specs)
     entering_clean = masks["manhattan"]
-    raw, window = window_rows(scan_trips(f.path, f.label), masks["window"], f.label)
+    raw, window = window_rows(reading.frame, masks["window"], f.label)
     lf = window.lazy()
     counts_q = lf.select(
         pl.lit(raw, dtype=pl.Int64).alias("raw"),
         *(m.sum().alias(name) for name, m in masks.items() if name != "raw"),
         *((entering_clean & ~r).sum().alias(f"rule:{name}") for name, r in rule_exprs.items()),
     )
-    pickup = pl.col("tpep_pickup_datetime")
+    pickup = pl.col(reading.arrival)
     daily_q = (
         lf.filter(masks["clean"])
         .group_by(pickup.dt.date().alias("date"))
         .agg(pl.len().alias("rows"))
         .sort("date")
     )
-    kept_q = lf.filter(masks["weekdays"]).select(
-        pickup.alias("pickup"),
-        pl.col("tpep_dropoff_datetime").alias("dropoff"),
-        pl.col("PULocationID").cast(pl.Int32),
-        pl.col("DOLocationID").cast(pl.Int32),
-        (pl.col("tpep_dropoff_datetime") - pickup).dt.total_seconds().cast(pl.Int32).alias("trip_time_s"),
-        pl.col("trip_distance"),
-        pickup.dt.date().alias("date"),
-        (pickup.dt.weekday() - 1).cast(pl.Int8).alias("day_of_week"),
-    )
+    kept_q = lf.filter(masks["weekdays"]).select(reading.kept)
     counts, daily, kept = pl.collect_all([counts_q, daily_q, kept_q])
     kept = kept.sort(SORT_KEYS)
     row = counts.row(0, named=True)
     steps = [{"name": name, "rows": int(row[name])} for name in STEPS]
     failed = [{"name": name, "failed": int(row[f"rule:{name}"])} for name in rule_exprs]
     empty = _empty_step_reason({"steps": steps, "rules": failed}, lf, entering_clean, p, borough, lookup_label,
-                               f.year, f.month, month_param, span)
-    return MonthResult(kept, steps, failed, daily, empty)
+                               f.year, f.month, month_param, span, reading.specs)
+    return MonthResult(kept, steps, failed, daily, empty, reading.meta)
 
 
 def run(p: CleanParams, borough: str, trips_path, lookup_path, year: int, month: int,
-        trips_label: str | None = None, lookup_label: str | None = None, demand: DemandParams = PAPER_BINS):
+        trips_label: str | None = None, lookup_label: str | None = None, demand: DemandParams = PAPER_BINS,
+        service: str = "yellow"):
     """Apply the filters to one month's file; return (modelling-set frame, funnel dict, daily counts frame).
 
     ``demand`` holds the time bins, whose span is the pickup time of day kept. Messages name the
@@ -292,11 +304,11 @@ def run(p: CleanParams, borough: str, trips_path, lookup_path, year: int, month:
     :class:`EmptyStep`, which carries the funnel.
     """
     f = MonthFile(year, month, Path(trips_path), trips_label or str(trips_path))
-    return run_months(p, borough, [f], lookup_path, lookup_label, demand=demand)
+    return run_months(p, borough, [f], lookup_path, lookup_label, demand=demand, service=service)
 
 
 def run_months(p: CleanParams, borough: str, files: list[MonthFile], lookup_path, lookup_label: str | None = None,
-               sink: KeptSink | None = None, demand: DemandParams = PAPER_BINS):
+               sink: KeptSink | None = None, demand: DemandParams = PAPER_BINS, service: str = "yellow"):
     """:func:`run` over several months' files, one month at a time: (modelling set, funnel, daily counts).
 
     Each month goes through :func:`clean_month` on its own, so the stage holds one month's window
@@ -319,13 +331,14 @@ def run_months(p: CleanParams, borough: str, files: list[MonthFile], lookup_path
     span, bins = tuple(demand.span), demand.bins
     results = []
     for f in files:
-        r = clean_month(p, zone_ids, f, borough, lookup_label, month_param, span)
+        r = clean_month(p, zone_ids, f, borough, lookup_label, month_param, span, service, demand.arrival_time)
         if sink is not None:
             sink(r.kept)
             r.kept = None
         results.append(r)
     meta = {"borough": borough, "window": list(span), **({"bins": bins} if len(bins) > 1 else {}),
-            "weekdays": list(p.weekdays), "holiday_cutoff": p.holiday_cutoff}
+            "weekdays": list(p.weekdays), "holiday_cutoff": p.holiday_cutoff,
+            **_service_meta(p, service, demand.arrival_time, files, results)}
     if len(files) == 1:
         (r,) = results
         funnel = {"steps": r.steps, "rules": r.rules, "month": files[0].name, **meta}
@@ -350,6 +363,19 @@ def run_months(p: CleanParams, borough: str, files: list[MonthFile], lookup_path
     return kept, funnel, daily
 
 
+def _service_meta(p: CleanParams, service: str, arrival_time: str, files: list[MonthFile],
+                  results: list[MonthResult]) -> dict:
+    """What the funnel says of the service beyond the yellow funnel's keys: nothing for yellow (the default run's
+    funnel is the one it always was), else the service, the arrival clock, each month's layout, the companies
+    kept and the rules a layout could not apply."""
+    if service == "yellow":
+        return {}
+    layouts = {f.name: r.meta["layout"] for f, r in zip(files, results)}
+    skipped = {f"{s['name']}|{s['why']}": s for r in results for s in r.meta["not_applied"]}
+    return {**modelling_set.fields(modelling_set.Provenance(service, arrival_time, layouts)),
+            "companies": list(p.fhvhv.companies), "not_applied": list(skipped.values())}
+
+
 def _total(parts) -> list[dict]:
     """The sum over months of lists of ``{"name", <count>}`` in the same order."""
     parts = list(parts)
@@ -359,7 +385,8 @@ def _total(parts) -> list[dict]:
 
 def _empty_step_reason(funnel: dict, window: pl.LazyFrame, entering_clean: pl.Expr, p: CleanParams,
                        borough: str, lookup_label: str, year: int, month: int,
-                       month_param: str = "data.year/data.month", span: tuple[str, str] = PAPER_SPAN) -> str | None:
+                       month_param: str = "data.year/data.month", span: tuple[str, str] = PAPER_SPAN,
+                       specs: dict[str, Rule] | None = None) -> str | None:
     """Why the first step that left no rows did, naming its parameter; None if every step kept some."""
     steps = funnel["steps"]
     if steps[0]["rows"] == 0:
@@ -369,7 +396,8 @@ def _empty_step_reason(funnel: dict, window: pl.LazyFrame, entering_clean: pl.Ex
         return None
     head = f"no rows left after step '{step['name']}' ({prev['rows']} rows entered it)"
     if step["name"] == "clean":
-        return f"{head}: {_clean_reason(funnel, window, entering_clean, p, year, month, month_param)}"
+        specs = specs if specs is not None else rule_specs(p, year, month, month_param)
+        return f"{head}: {_clean_reason(funnel, window, entering_clean, specs)}"
     why = {
         "window": f"no pickup time of day in the span {list(span)} of demand.bins (start inclusive, "
                   "end exclusive)",
@@ -382,10 +410,8 @@ def _empty_step_reason(funnel: dict, window: pl.LazyFrame, entering_clean: pl.Ex
     return f"{head}: {why}; check that the file is the month {year}-{month:02d} ({where})"
 
 
-def _clean_reason(funnel: dict, window: pl.LazyFrame, entering: pl.Expr, p: CleanParams, year: int,
-                  month: int, month_param: str = "data.year/data.month") -> str:
+def _clean_reason(funnel: dict, window: pl.LazyFrame, entering: pl.Expr, specs: dict[str, Rule]) -> str:
     """The rule(s) that removed the last rows entering ``clean``, with the values they expected and found."""
-    specs = rule_specs(p, year, month, month_param)
     failed = {r["name"]: r["failed"] for r in funnel["rules"]}
     entered = next(s["rows"] for s in funnel["steps"] if s["name"] == "manhattan")
     every = [name for name, n in failed.items() if n == entered]
@@ -450,7 +476,7 @@ def main(argv: list[str] | None = None) -> None:
                 _, funnel, daily = run_months(
                     params.clean, params.borough, month_files(manifest), paths.RAW_LOOKUP,
                     lookup_label=origin_label(paths.RAW_LOOKUP, manifest), sink=sink,
-                    demand=params.demand,
+                    demand=params.demand, service=manifest_service(manifest),
                 )
             write_json(t_funnel, funnel)
             daily.write_csv(t_daily)
@@ -464,10 +490,14 @@ def funnel_table(funnel: dict) -> str:
     """The funnel as text: rows after each step, per month and in total when there are several."""
     parts = funnel.get("by_month", [])
     head = "".join(f"{m['month']:>11}" for m in parts) + (f"{'total':>11}" if parts else "")
+    prov = modelling_set.of(funnel)
     lines = [f"{'':>15}  {head}"] if parts else []
+    if prov != modelling_set.DEFAULT:
+        lines.insert(0, f"{prov.service} trips, arrival clock {prov.arrival_time}")
     for i, s in enumerate(funnel["steps"]):
         per = "".join(f"{m['steps'][i]['rows']:>11,}" for m in parts)
         lines.append(f"{s['name']:>15}: {per}{s['rows']:>{11 if parts else 10},}")
+    lines += [f"not applied: {s['param']} ({s['why']})" for s in funnel.get("not_applied", [])]
     return "\n".join(lines)
 
 

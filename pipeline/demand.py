@@ -30,7 +30,9 @@ order of ascending LocationID (the order of the paper's distance table):
 and ``data/model_alt/``, the same demand on the other distance reading
 (``haversine`` when ``model.distance`` is ``paper``, and the other way round),
 so that the evaluation can show what the paper's swapped distances change.
-``model.json``               provenance: source, month, window (the bins' span), days, units,
+``model.json``               provenance: source, month, the service and arrival clock of the trips
+                             (``service``, ``arrival_time``, ``layouts``: High Volume FHV only, see
+                             :mod:`common.contracts.modelling_set`), window (the bins' span), days, units,
                              counts, the handling of empty pairs and input checksums; the
                              bins (the contract's ``bins``) and, with several, each bin's
                              trips and expected arrivals
@@ -61,7 +63,7 @@ import numpy as np
 import polars as pl
 
 from common import paths
-from common.contracts import demand_model
+from common.contracts import demand_model, modelling_set
 from common.contracts.demand_model import DemandModel, RecordedTrips
 from common.errors import UserError, run_main
 from common.io import read_json, read_json_keys, read_table, sha256_file
@@ -255,6 +257,7 @@ def main() -> None:
     params = load(DemandView)
     manifest = read_json(paths.RAW_MANIFEST)
     selection = read_json_keys(paths.FIT_SELECTED, ("zones", "pickups", "days", "window", "window_s"))
+    trips_are = modelling_set.of(read_json(paths.FUNNEL), paths.FUNNEL)
     trips = read_table(paths.CLEAN_TRIPS, paths.DEMAND_TRIP_COLUMNS)
     zones = read_table(paths.ZONES_TABLE, paths.DEMAND_ZONE_COLUMNS)
     model = build(trips, zones, selection, params.model)
@@ -263,6 +266,8 @@ def main() -> None:
         "month": f"{manifest['year']}-{manifest['month']:02d}",
         # several months (data.months): all of them; absent for one month, which "month" names
         **({"months": list(manifest["months"])} if manifest.get("months") else {}),
+        # the service and arrival clock of the trips (HVFHV only; none for the paper's yellow pickups)
+        **modelling_set.fields(trips_are),
         "inputs": {
             str(paths.CLEAN_TRIPS): sha256_file(paths.CLEAN_TRIPS),
             str(paths.ZONES_TABLE): sha256_file(paths.ZONES_TABLE),

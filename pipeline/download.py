@@ -39,7 +39,7 @@ import sys
 import zipfile
 from pathlib import Path
 
-from pipeline import http
+from pipeline import fhvhv, http
 from common.errors import UserError, run_main
 from common.io import atomic_outputs, sha256_file, write_json
 from common.params import PARAMS_FILE, load
@@ -66,6 +66,18 @@ def _peek(path: Path, n: int = 40) -> bytes:
 def check_trips(path: Path, label: str) -> None:
     """``path`` must be a complete parquet file: ``PAR1`` at both ends and a readable footer."""
     check_parquet(path, "trips file", label)
+
+
+def check_fhvhv_trips(path: Path, label: str) -> None:
+    """A High Volume FHV month: a complete parquet file whose header is one of the two layouts, so that a
+    wrong file stops here and not in clean."""
+    check_trips(path, label)
+    fhvhv.header(path, label)
+
+
+def trips_check(params: DownloadView):
+    """The check of the trips files of ``data.service``."""
+    return check_fhvhv_trips if params.data.service == "fhvhv" else check_trips
 
 
 def _shape_members(names: list[str]) -> dict[str, list[str]]:
@@ -108,9 +120,9 @@ def check_lookup(path: Path, label: str) -> None:
 CHECKS = {TRIPS: check_trips, ZONES: check_zones_zip, LOOKUP: check_lookup}
 
 
-def _check(name: str, path: Path, label: str) -> None:
+def _check(name: str, path: Path, label: str, checks: dict = CHECKS) -> None:
     """The check of a data/raw file by its name (a month's ``trips.parquet/YYYY-MM.parquet`` is a trips file)."""
-    CHECKS[name.split("/")[0]](path, label)
+    checks[name.split("/")[0]](path, label)
 
 
 def _file_entry(file: Path, name: str | None = None, **origin: object) -> dict:
@@ -170,7 +182,8 @@ def tlc_urls(params: DownloadView) -> dict[str, str]:
     from the ``data.urls.trips`` template, then the zones and the lookup."""
     u = params.data.urls
     months = _months(params)
-    trips = {name: u.trips.format(year=y, month=m) for name, (y, m) in zip(trips_names(months), months)}
+    template = params.data.trips_template
+    trips = {name: template.format(year=y, month=m) for name, (y, m) in zip(trips_names(months), months)}
     return {**trips, ZONES: u.zones, LOOKUP: u.lookup}
 
 
@@ -184,15 +197,17 @@ def from_tlc(params: DownloadView, out: Path, cache_dir: Path, **http_kw) -> dic
     urls = tlc_urls(params)
     months = dict(zip(trips_names(_months(params)), _months(params)))
     param = "data.months" if params.data.months else "data.year/data.month"
+    url_param = {**URL_PARAM, TRIPS: params.data.trips_url_param}
+    checks = {**CHECKS, TRIPS: trips_check(params)}
     # Small files first: if one of them fails, the big trips files are not yet
     # downloaded and thrown away with the atomic output.
     for name in (LOOKUP, ZONES, *months):
         url = urls[name]
         key = name.split("/")[0]
-        label = f"{URL_PARAM[key]} ({url})"
+        label = f"{url_param[key]} ({url})"
         try:
             http.download(url, out / name, cache_dir=cache_dir, settings=settings,
-                          check=lambda p, key=key, label=label: CHECKS[key](p, label), **http_kw)
+                          check=lambda p, key=key, label=label: checks[key](p, label), **http_kw)
         except http.NetworkUnreachable as exc:
             raise UserError(
                 f"{exc}. data.source=tlc needs the internet; to run offline set data.source=sample "
@@ -203,7 +218,7 @@ def from_tlc(params: DownloadView, out: Path, cache_dir: Path, **http_kw) -> dic
             hint = ""
             if exc.status == 404 and name in months:
                 hint = f" (is {month_label(*months[name])} published? check {param})"
-            raise UserError(f"{URL_PARAM[key]}: {exc}{hint}") from None
+            raise UserError(f"{url_param[key]}: {exc}{hint}") from None
     return {"files": [_file_entry(out / n, n, url=urls[n]) for n in (*months, ZONES, LOOKUP)]}
 
 
@@ -265,7 +280,7 @@ def from_local(params: DownloadView, out: Path) -> dict:
     for i, value in enumerate(listed):
         param = f"data.local.trips[{i}]" if isinstance(loc.trips, list) else "data.local.trips"
         path = _local_path(value, param, "trips parquet")
-        check_trips(path, f"{param} ({path})")
+        trips_check(params)(path, f"{param} ({path})")
         trips.append(path)
     zones = _local_path(loc.zones, "data.local.zones", "zone shapefile or zip")
     lookup = _local_path(loc.lookup, "data.local.lookup", "zone lookup CSV")
@@ -302,6 +317,8 @@ def run(params: DownloadView, *, raw_dir: Path = RAW_DIR, cache_dir: Path = CACH
         tmp.mkdir()
         (year, month) = months[0]
         head = {"source": d.source, "year": year, "month": month}
+        if d.service != "yellow":  # absent for yellow: the default run's manifest is the one it always was
+            head["service"] = d.service
         if len(months) > 1:
             head["months"] = [month_label(y, m) for y, m in months]
         if d.source == "sample":

@@ -27,18 +27,19 @@ class HttpParams(Section):
 
 
 class UrlParams(Section):
-    trips: str
+    trips: str        # the yellow-trip template (data.service: yellow)
+    fhvhv_trips: str  # the High Volume FHV template (data.service: fhvhv)
     zones: str
     lookup: str
 
-    @field_validator("trips", "zones", "lookup")
+    @field_validator("trips", "fhvhv_trips", "zones", "lookup")
     @classmethod
     def _http(cls, v: str) -> str:
         if not v.startswith(("http://", "https://")):
             raise ValueError(f"expected an http(s) URL, got {v!r}")
         return v
 
-    @field_validator("trips")
+    @field_validator("trips", "fhvhv_trips")
     @classmethod
     def _template(cls, v: str) -> str:
         try:
@@ -64,6 +65,12 @@ class LocalParams(Section):
 MONTH_RE = re.compile(r"^(\d{4})-(\d{2})$")
 MONTH_RANGE = ".."  # "2019-10..2019-12": every month from the first to the last, both included
 FIRST_YEAR, LAST_YEAR = 2009, 2100  # the TLC's yellow-trip files start in January 2009
+#: The trip records a run reads: the TLC's yellow taxis (the paper's) or its High Volume For-Hire Vehicles.
+SERVICES = ("yellow", "fhvhv")
+#: The TLC's High Volume FHV records begin with February 2019 (TLC trip record data page).
+FHVHV_FIRST_MONTH = (2019, 2)
+#: hvfhs_license_num -> company (TLC, Data Dictionary - High Volume FHV Trip Records).
+FHVHV_COMPANIES = {"HV0002": "Juno", "HV0003": "Uber", "HV0004": "Via", "HV0005": "Lyft"}
 
 
 def parse_month(text: object) -> tuple[int, int]:
@@ -96,6 +103,7 @@ def _month_range(text: str) -> list[str]:
 
 class DataParams(Section):
     source: Literal["sample", "tlc", "local"]
+    service: Literal["yellow", "fhvhv"]
     year: Annotated[int, Field(ge=2009, le=2100)]
     month: Annotated[int, Field(ge=1, le=12)]
     # null: the one month data.year/data.month. Else a list of "YYYY-MM" (sorted here), or the range
@@ -126,6 +134,29 @@ class DataParams(Section):
         """The months to read, in order: ``months``, or the one month ``year``/``month``."""
         return [parse_month(m) for m in self.months] if self.months else [(self.year, self.month)]
 
+    @property
+    def trips_template(self) -> str:
+        """The trips URL template of ``service``."""
+        return self.urls.fhvhv_trips if self.service == "fhvhv" else self.urls.trips
+
+    @property
+    def trips_url_param(self) -> str:
+        """The key of :attr:`trips_template`, as messages name it."""
+        return "data.urls.fhvhv_trips" if self.service == "fhvhv" else "data.urls.trips"
+
+    @model_validator(mode="after")
+    def _fhvhv_months(self) -> "DataParams":
+        if self.service == "fhvhv":
+            if self.source == "sample":
+                raise ValueError("data.service is 'fhvhv' but data.source is 'sample': the sample city is a yellow-taxi "
+                                 "month; set data.source to tlc or local for the High Volume FHV records")
+            early = [month_label(*m) for m in self.month_list if m < FHVHV_FIRST_MONTH]
+            if early:
+                key = "data.months" if self.months else "data.year/data.month"
+                raise ValueError(f"{key}: {', '.join(early)} is before {month_label(*FHVHV_FIRST_MONTH)}, when the "
+                                 "TLC's High Volume FHV records (data.service: fhvhv) begin")
+        return self
+
     @model_validator(mode="after")
     def _local_complete(self) -> "DataParams":
         if self.source == "local":
@@ -142,14 +173,40 @@ class DataParams(Section):
                 raise ValueError(f"data.local.trips: expected one trips parquet per month, in the order of "
                                  f"data.months; got {listed} file{'s' * (listed != 1)} for {which}")
         if self.source == "tlc" and len(self.month_list) > 1:
-            urls = {self.urls.trips.format(year=y, month=m) for y, m in self.month_list}
+            urls = {self.trips_template.format(year=y, month=m) for y, m in self.month_list}
             if len(urls) < len(self.month_list):
-                raise ValueError(f"data.urls.trips: expected a template with {{year}} and {{month}} for the "
-                                 f"months of data.months, got {self.urls.trips!r} (the same URL for several)")
+                raise ValueError(f"{self.trips_url_param}: expected a template with {{year}} and {{month}} for the "
+                                 f"months of data.months, got {self.trips_template!r} (the same URL for several)")
         return self
 
 
 # -------------------------------------------------------------------------- clean
+class FhvhvCleanParams(Section):
+    """The High Volume FHV rules (``clean.fhvhv``); the window, weekdays and holiday cut-off are clean's own."""
+
+    trip_time_s: list[Annotated[int, Field(ge=0)]]
+    trip_miles: list[NonNegFloat]  # the 24-column layout only: the 2019 one has no miles
+    companies: list[str]
+    exclude_shared_matched: bool
+    exclude_access_a_ride: bool  # the 24-column layout only
+
+    @field_validator("trip_time_s", "trip_miles")
+    @classmethod
+    def _pair(cls, v: list) -> list:
+        return ordered_pair(v)
+
+    @field_validator("companies")
+    @classmethod
+    def _companies(cls, v: list[str]) -> list[str]:
+        known = ", ".join(f"{k} ({name})" for k, name in FHVHV_COMPANIES.items())
+        if not v or len(set(v)) != len(v):
+            raise ValueError(f"expected a non-empty list of distinct license numbers among {known}, got {v!r}")
+        if unknown := [c for c in v if c not in FHVHV_COMPANIES]:
+            raise ValueError(f"unknown company {', '.join(map(repr, unknown))}; expected license numbers among "
+                             f"{known}")
+        return v
+
+
 class CleanParams(Section):
     trip_time_s: list[Annotated[int, Field(ge=0)]]
     distance_mi: list[NonNegFloat]
@@ -160,6 +217,7 @@ class CleanParams(Section):
     congestion_surcharge: list[NonNegFloat]
     holiday_cutoff: str
     weekdays: list[Annotated[int, Field(ge=0, le=6)]]
+    fhvhv: FhvhvCleanParams
 
     @field_validator("trip_time_s", "distance_mi", "passengers")
     @classmethod
@@ -264,6 +322,8 @@ class DemandParams(Section):
     # Contiguous [start, end) time-of-day bins; the rate of each OD pair is constant within a bin.
     # clean keeps the pickups of their span, fit tests each bin, demand writes a rate matrix per bin.
     bins: list[list[str]]
+    # The arrival time of a passenger: the pickup, or (High Volume FHV, 24-column layout) the request.
+    arrival_time: Literal["pickup", "request"]
 
     @field_validator("bins", mode="before")
     @classmethod

@@ -109,9 +109,11 @@ def _column_map(names: list[str], label: str) -> dict[str, str]:
         else:
             found[canon] = actual
     if missing:
+        hint = ("; it is a High Volume FHV file: set data.service: fhvhv" if "hvfhs_license_num" in by_lower
+                else "")
         raise UserError(
             f"{label}: missing required column(s) {', '.join(missing)}; "
-            f"expected the TLC yellow-trip schema (found: {', '.join(names)})"
+            f"expected the TLC yellow-trip schema (found: {', '.join(names)}){hint}"
         )
     return found
 
@@ -140,22 +142,27 @@ def scan_trips(path: str | Path, label: str | None = None) -> pl.LazyFrame:
     parquet.close()
     cols = _column_map(names, label)
     schema = pl.read_parquet_schema(path)
-    exprs = []
-    for canon, want in TRIP_COLUMNS.items():
-        actual = cols[canon]
-        have = schema[actual]
-        if have == want:
-            # Untouched columns let polars push filters into the parquet reader.
-            exprs.append(pl.col(actual).alias(canon))
-        elif isinstance(want, pl.Datetime):
-            exprs.append(_as_datetime(actual, have, label).alias(canon))
-        elif have.is_numeric() or have == pl.Null:
-            exprs.append(pl.col(actual).cast(want).alias(canon))
-        elif have == pl.String:
-            exprs.append(pl.col(actual).str.strip_chars().cast(want, strict=False).alias(canon))
-        else:
-            raise UserError(f"{label}: column {actual} has type {have}, expected a number")
+    exprs = [as_dtype(cols[canon], schema[cols[canon]], want, label).alias(canon) for canon, want in TRIP_COLUMNS.items()]
     return pl.scan_parquet(path).select(exprs)
+
+
+def as_dtype(col: str, have: pl.DataType, want: pl.DataType, label: str) -> pl.Expr:
+    """Column ``col`` of the file's dtype ``have`` as ``want`` (a timestamp, a number or text); text that is
+    no number becomes null, which fails the rule that tests it."""
+    if have == want:
+        # Untouched columns let polars push filters into the parquet reader.
+        return pl.col(col)
+    if isinstance(want, pl.Datetime):
+        return _as_datetime(col, have, label)
+    if want == pl.String:
+        if have in (pl.String, pl.Categorical, pl.Null) or isinstance(have, pl.Enum):
+            return pl.col(col).cast(pl.String).str.strip_chars()
+        raise UserError(f"{label}: column {col} has type {have}, expected text")
+    if have.is_numeric() or have == pl.Null:
+        return pl.col(col).cast(want)
+    if have == pl.String:
+        return pl.col(col).str.strip_chars().cast(want, strict=False)
+    raise UserError(f"{label}: column {col} has type {have}, expected a number")
 
 
 def read_lookup(path: str | Path, label: str | None = None) -> pl.DataFrame:
@@ -217,6 +224,12 @@ def trips_names(months: list[tuple[int, int]]) -> list[str]:
     return [f"{paths.RAW_TRIPS.name}/{month_label(y, m)}.parquet" for y, m in months]
 
 
+def manifest_service(manifest: dict) -> str:
+    """The service whose trips data/raw holds: the manifest's ``service``, absent for yellow (the default run's
+    manifest is the one it always was)."""
+    return manifest.get("service", "yellow")
+
+
 def manifest_months(manifest: dict) -> list[tuple[int, int]]:
     """The months the download manifest says data/raw holds: its ``months``, or its one ``year``/``month``."""
     if manifest.get("months"):
@@ -253,6 +266,8 @@ def origin_label(raw_path: str | Path, manifest: object) -> str:
     if key is None or entry is None:
         return str(raw_path)
     if "url" in entry:
+        if key == "trips" and manifest_service(manifest) == "fhvhv":
+            key = "fhvhv_trips"
         return f"data.urls.{key} ({entry['url']}, downloaded to {raw_path})"
     if "path" in entry:
         how = "zipped into" if "members" in entry else "copied to"  # download zips a local .shp

@@ -72,6 +72,7 @@ def tlc_params(srv, real_files, *actions_by_file: tuple[str, list[str]], **http)
     srv.add("/misc/taxi_zones.zip", real_files["zones"], *script.get("zones", []))
     srv.add("/misc/taxi_zone_lookup.csv", real_files["lookup"], *script.get("lookup", []))
     urls = {"trips": srv.url("/trip-data/yellow_tripdata_{year:04d}-{month:02d}.parquet"),
+            "fhvhv_trips": srv.url("/trip-data/fhvhv_tripdata_{year:04d}-{month:02d}.parquet"),
             "zones": srv.url("/misc/taxi_zones.zip"), "lookup": srv.url("/misc/taxi_zone_lookup.csv")}
     return raw_params(source="tlc", year=2019, month=11, urls=urls, http={**FAST_HTTP, **http})
 
@@ -144,7 +145,7 @@ def test_tlc_html_instead_of_parquet_is_rejected(server, real_files, tmp_path): 
 def test_tlc_without_network_fails_fast_naming_alternatives(where, tmp_path, monkeypatch):
     monkeypatch.setenv("NO_PROXY", "*")
     base = f"http://127.0.0.1:{closed_port()}" if where == "closed-port" else "http://nonexistent.invalid"
-    urls = {"trips": base + "/t_{year}_{month}.parquet", "zones": base + "/z.zip", "lookup": base + "/l.csv"}
+    urls = {"trips": base + "/t_{year}_{month}.parquet", "fhvhv_trips": base + "/f_{year}_{month}.parquet", "zones": base + "/z.zip", "lookup": base + "/l.csv"}
     slow = {"connect_timeout_s": 10.0, "read_timeout_s": 60.0, "retries": 4, "backoff_s": 2.0}  # the defaults
     t0 = time.monotonic()
     with pytest.raises(UserError) as ei:

@@ -249,6 +249,7 @@ def tlc_urls(srv, f, *nov_actions) -> dict:
     srv.add("/misc/taxi_zones.zip", f["zones"].read_bytes())
     srv.add("/misc/taxi_zone_lookup.csv", f["lookup"].read_bytes())
     return {"trips": srv.url("/trip-data/yellow_tripdata_{year:04d}-{month:02d}.parquet"),
+            "fhvhv_trips": srv.url("/trip-data/fhvhv_tripdata_{year:04d}-{month:02d}.parquet"),
             "zones": srv.url("/misc/taxi_zones.zip"), "lookup": srv.url("/misc/taxi_zone_lookup.csv")}
 
 

@@ -82,14 +82,14 @@ def test_clean_keeps_the_span_of_the_bins(tmp_path):
 
     rows = [at(5, 59, 59), at(6, 0), at(8, 15), at(21, 59, 59), at(22, 0), at(23, 59, 59)]
     trips, lookup = write_trips(tmp_path / "t.parquet", rows), write_lookup(tmp_path / "l.csv")
-    hourly = DemandParams(bins=HOURLY)
+    hourly = DemandParams(bins=HOURLY, arrival_time="pickup")
     kept, funnel, _ = run(P.section("clean"), "Manhattan", trips, lookup, 2019, 12, demand=hourly)
     assert funnel["steps"][1] == {"name": "window", "rows": 3}  # 06:00, 08:15, 21:59:59
     assert funnel["window"] == ["06:00", "22:00"] and funnel["bins"] == hourly.bins
     assert kept["pickup"].dt.hour().to_list() == [6, 8, 21]
     # the end of the day: 24:00 keeps the last second
     _, late, _ = run(P.section("clean"), "Manhattan", trips, lookup, 2019, 12,
-                     demand=DemandParams(bins=[["21:00", "23:00"], ["23:00", "24:00"]]))
+                     demand=DemandParams(bins=[["21:00", "23:00"], ["23:00", "24:00"]], arrival_time="pickup"))
     assert late["steps"][1]["rows"] == 3
     # one bin: the window alone, and the funnel has no bins (as before there were bins)
     _, one, _ = run(P.section("clean"), "Manhattan", trips, lookup, 2019, 12)
