@@ -17,6 +17,12 @@ mandated ``mta_tax``, ``improvement_surcharge`` and ``congestion_surcharge``
 values, and the pickup inside the file's month (TLC files carry a few stray
 pickups from other months and years). Money is compared in whole cents.
 
+High Volume FHV months (``data.service: fhvhv``, which the download manifest records) take the
+rules of :mod:`pipeline.clean_fhvhv` in the ``clean`` step, and every step reads the arrival time:
+the pickup, or the request with ``demand.arrival_time: request``; the modelling set's ``pickup`` is
+then the request time. Their funnel names the service, the clock, each month's layout and the rules a
+layout cannot apply (:mod:`common.contracts.modelling_set`); a yellow funnel names none of them.
+
 Outputs: ``data/clean/trips.parquet`` (the modelling set, sorted),
 ``results/clean/funnel.json`` (``{"steps": [{"name", "rows"}...], "rules": ...}``;
 ``rules`` counts, among the rows entering ``clean``, those failing each rule; a

@@ -14,6 +14,10 @@ The month is ``data.year``/``data.month``, or each month of ``data.months``: wit
 ``month`` are then the first month's). One month in ``data.months`` is the same run as
 ``data.year``/``data.month`` set to it, byte for byte.
 
+The trips are those of ``data.service``: the yellow taxis (default), or the High Volume FHV records
+(``fhvhv``: from ``data.urls.fhvhv_trips``, or local files in either of their layouts,
+:mod:`pipeline.fhvhv`, checked here by their header); the manifest then records ``service``.
+
 Sources:
 
 * ``sample`` (default, offline): the sample city of :mod:`pipeline.samplecity`,

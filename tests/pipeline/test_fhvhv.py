@@ -263,3 +263,11 @@ def test_tlc_downloads_the_hvfhv_template():
     assert urls["trips.parquet/2019-02.parquet"] == \
         "https://d37ci6vzurychx.cloudfront.net/trip-data/fhvhv_tripdata_2019-02.parquet"
     assert p.data.trips_url_param == "data.urls.fhvhv_trips"
+
+
+def test_a_rule_that_empties_the_step_names_its_hvfhv_parameter(tmp_path):
+    with pytest.raises(clean.EmptyStep) as ei:
+        funnel_of(tmp_path, [trip24(hvfhs_license_num="HV0004")] * 2, LAYOUT_24, clean_params(companies=["HV0003"]))
+    msg = one_line(ei.value)
+    assert "every row fails clean.fhvhv.companies (expected hvfhs_license_num in ['HV0003'], found HV0004 (2 rows))" \
+        in msg
