@@ -148,8 +148,8 @@ class DataParams(Section):
     def _fhvhv_months(self) -> "DataParams":
         if self.service == "fhvhv":
             if self.source == "sample":
-                raise ValueError("data.service is 'fhvhv' but data.source is 'sample': the sample city is a yellow-taxi "
-                                 "month; set data.source to tlc or local for the High Volume FHV records")
+                raise ValueError("data.service is 'fhvhv' but data.source is 'sample': the sample city is a "
+                                 "yellow-taxi month; set data.source to tlc or local for the High Volume FHV records")
             early = [month_label(*m) for m in self.month_list if m < FHVHV_FIRST_MONTH]
             if early:
                 key = "data.months" if self.months else "data.year/data.month"

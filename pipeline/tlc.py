@@ -142,7 +142,8 @@ def scan_trips(path: str | Path, label: str | None = None) -> pl.LazyFrame:
     parquet.close()
     cols = _column_map(names, label)
     schema = pl.read_parquet_schema(path)
-    exprs = [as_dtype(cols[canon], schema[cols[canon]], want, label).alias(canon) for canon, want in TRIP_COLUMNS.items()]
+    exprs = [as_dtype(cols[canon], schema[cols[canon]], want, label).alias(canon)
+             for canon, want in TRIP_COLUMNS.items()]
     return pl.scan_parquet(path).select(exprs)
 
 

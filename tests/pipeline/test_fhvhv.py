@@ -16,6 +16,7 @@ from pipeline import clean, download
 from pipeline.clean import run
 from pipeline.fhvhv import LAYOUT_7, LAYOUT_24, scan_fhvhv
 from pipeline.schema import DemandParams, DownloadView
+from pipeline.tlc import origin_label
 from tests import params as P
 from tests.fhvhvfixtures import D, trip7, trip24, write
 from tests.helpers import REAL_DIR, REPO, requires_real, stage_error
@@ -47,6 +48,7 @@ def one_line(exc: BaseException) -> str:
 
 # ------------------------------------------------------------------ the real 2019 head
 @requires_real
+@pytest.mark.realdata
 def test_the_real_seven_column_head_is_read_as_it_is():
     f = scan_fhvhv(HEAD)
     df = f.frame.collect()
@@ -57,6 +59,7 @@ def test_the_real_seven_column_head_is_read_as_it_is():
 
 
 @requires_real
+@pytest.mark.realdata
 def test_the_real_head_through_the_funnel(tmp_path):
     """Friday 1 Feb 2019 after midnight: by the real lookup, four trips stay in Manhattan (261->234, 87->87,
     161->148, 263->229), each 205 to 2,215 s long; the head has no miles, so that rule is not applied."""
@@ -263,6 +266,14 @@ def test_tlc_downloads_the_hvfhv_template():
     assert urls["trips.parquet/2019-02.parquet"] == \
         "https://d37ci6vzurychx.cloudfront.net/trip-data/fhvhv_tripdata_2019-02.parquet"
     assert p.data.trips_url_param == "data.urls.fhvhv_trips"
+
+
+def test_later_stages_name_a_downloaded_hvfhv_month_by_its_template():
+    url = "https://tlc.example/fhvhv_tripdata_2019-12.parquet"
+    manifest = {"source": "tlc", "service": "fhvhv", "year": 2019, "month": 12,
+                "files": [{"name": "trips.parquet", "url": url}]}
+    assert origin_label("data/raw/trips.parquet", manifest) == \
+        f"data.urls.fhvhv_trips ({url}, downloaded to data/raw/trips.parquet)"
 
 
 def test_a_rule_that_empties_the_step_names_its_hvfhv_parameter(tmp_path):
