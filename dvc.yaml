@@ -252,6 +252,7 @@ stages:
       - common/__init__.py
       - common/errors.py
       - common/io.py
+      - common/machine.py
       - common/outputs.py
       - common/params.py
       - common/paths.py
@@ -343,6 +344,7 @@ stages:
       - common/__init__.py
       - common/errors.py
       - common/io.py
+      - common/machine.py
       - common/outputs.py
       - common/params.py
       - common/paths.py
@@ -417,6 +419,7 @@ stages:
       - common/__init__.py
       - common/errors.py
       - common/io.py
+      - common/machine.py
       - common/outputs.py
       - common/params.py
       - common/paths.py

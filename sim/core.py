@@ -76,7 +76,7 @@ from sim.episode import EpisodeResult, InvariantError, check_invariants, reached
 from sim.scenario import Scenario
 from sim.state import (
     AB_KEEP, AB_LAST, AB_LEN, AB_NEXT, AB_NODE, AB_ON, AB_OWN, AB_WAIT, DEADLINE, GONE, TRIP, WHO, Net, allocate,
-    ring_size,
+    ring_size, state_bytes,
 )
 
 _JIT = dict(cache=True, nogil=True, boundscheck=False)
@@ -519,6 +519,19 @@ def due_buckets(st, net, k_intervals, out):
 _NO_TRIPS = np.zeros(0, np.int32)  # passengers ride t_ij
 
 
+def default_capacity(expected_arrivals: float) -> int:
+    """Passengers an episode's state has room for: the mean plus 6 standard deviations of the Poisson count."""
+    return int(expected_arrivals + 6 * np.sqrt(expected_arrivals) + 16)
+
+
+def episode_bytes(scenario: Scenario, horizon_s: int, interval_s: int) -> int:
+    """The memory one episode of a :class:`BatchSim` takes (its state, and its drawn passengers: time, origin,
+    destination and patience, 16 bytes each), for the stages' check against the machine's."""
+    mu = scenario.expected_arrivals(horizon_s)
+    ring = ring_size(scenario.max_travel_time)
+    return state_bytes(1, scenario.n, ring, -(-horizon_s // interval_s), default_capacity(mu)) + int(16 * mu)
+
+
 class BatchSim:
     """B independent episodes of one scenario, advanced decision by decision.
 
@@ -545,9 +558,8 @@ class BatchSim:
             horizon=self.horizon, interval=self.interval, mask=ring - 1,
             qweight=np.zeros(0) if queue_weights is None else np.ascontiguousarray(queue_weights, np.float64),
         )
-        if capacity <= 0:  # room for the mean plus 6 standard deviations of the Poisson count
-            mu = scenario.expected_arrivals(self.horizon)
-            capacity = int(mu + 6 * np.sqrt(mu) + 16)
+        if capacity <= 0:
+            capacity = default_capacity(scenario.expected_arrivals(self.horizon))
         self.st = allocate(batch_size, self.n, ring, self.decisions, capacity)
         self.bin_starts = reached_bins(scenario, self.horizon)  # time bins: each passenger's wait is kept
         self.v0 = scenario.initial_vehicles()

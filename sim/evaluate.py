@@ -73,6 +73,18 @@ def model_settings(model: demand_model.DemandModel, scenario, horizon_s: int) ->
     return out
 
 
+def check_batch_memory(scenario, sp, episodes: int, workers: int) -> None:
+    """Refuse, in one line, test episodes that ``workers`` policy runs at once could not hold: each batches all
+    ``episodes`` (and the paper's) in memory (:func:`sim.core.episode_bytes`)."""
+    from common.machine import check_memory
+    from sim.core import episode_bytes
+
+    need = (episodes + 1) * episode_bytes(scenario, sp.horizon_s, sp.rebalance_interval) * (max(1, workers) + 1)
+    check_memory(need, f"eval.episodes = {episodes} test episodes of sim.horizon_s = {sp.horizon_s} s, "
+                 f"{max(1, workers)} policy runs at once (ray.workers)",
+                 "lower eval.episodes, ray.workers or sim.horizon_s")
+
+
 def main(argv: list[str] | None = None) -> None:
     from sim import fanout
     from sim.evaluation.metrics import episode_rows, metrics, sample_paths
@@ -90,6 +102,7 @@ def main(argv: list[str] | None = None) -> None:
     model = demand_model.read(args.model_dir)
     scenario = Scenario.from_model(model, source=str(args.model_dir))
     scenario.check_horizon(sp.horizon_s)  # before any output is touched
+    check_batch_memory(scenario, sp, ev.episodes, prm.ray.workers)
     sizes = fleets_mod.resolve(list(ev.fleets), scenario, sp.horizon_s)
     fleets = list(sizes.values())
     alt_model = demand_model.read(args.alt_model_dir) if args.alt_model_dir is not None else None

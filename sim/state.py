@@ -79,6 +79,14 @@ def ring_size(max_travel_time: int) -> int:
     return 1 << int(max_travel_time).bit_length()
 
 
+def state_bytes(batch_size: int, n: int, ring: int, decisions: int, capacity: int) -> int:
+    """The bytes :func:`allocate` takes for these sizes, computed without allocating (the stages' memory check)."""
+    words = (n + 63) // 64
+    per_episode = (8 + 1 + 4 * n * 8 + 4 * capacity * 4 + 2 * 8 + ring * n * 4 + ring * words * 8 + n * 8
+                   + 2 * n * n * 8 + 12 * 8 + 2 * decisions * n * 4 + 4 * capacity * 4 + (AB_NODE + n) * 8)
+    return batch_size * per_episode
+
+
 def allocate(batch_size: int, n: int, ring: int, decisions: int, capacity: int) -> Batch:
     B = batch_size
     i64 = np.int64

@@ -132,11 +132,35 @@ def train_one(job: Job, _shared=None) -> dict:
     return summary
 
 
+def check_batch_memory(jobs: list[Job], workers: int) -> None:
+    """Refuse, in one line, training runs that ``workers`` at once could not hold: each keeps an iteration's
+    ``ppo.episodes_per_iteration`` episodes and its validation's in memory, with their recorded decisions."""
+    from common.machine import check_memory
+    from sim.core import episode_bytes
+
+    def need(job: Job) -> int:
+        scenario, spec, cfg = _setup(job), job.spec, job.config
+        decisions = -(-spec.horizon_s // spec.rebalance_interval)
+        # per episode of the rollout: the observations (float32) and actions (int64) of each decision
+        recorded = decisions * (scenario.n * (3 + spec.obs_due_intervals) * 4 + scenario.n * 8)
+        per = episode_bytes(scenario, spec.horizon_s, spec.rebalance_interval)
+        return cfg.episodes_per_iteration * (per + recorded) + cfg.validation_episodes * per
+
+    if not jobs:
+        return
+    at_once = min(max(1, workers), len(jobs))
+    biggest = max(jobs, key=lambda j: j.config.episodes_per_iteration + j.config.validation_episodes)
+    check_memory(need(biggest) * at_once, f"ppo.episodes_per_iteration = {biggest.config.episodes_per_iteration} "
+                 f"episodes of sim.horizon_s = {biggest.spec.horizon_s} s per iteration, {at_once} training runs "
+                 "at once (ray.workers)", "lower ppo.episodes_per_iteration, ray.workers or sim.horizon_s")
+
+
 def run_jobs(jobs: list[Job], ray_params) -> list[dict]:
     """Check every job, then train them as Ray tasks (``ray_params``: the ``ray`` section)."""
     from sim import fanout
 
     check_jobs(jobs)
+    check_batch_memory(jobs, ray_params.workers)
     return fanout.run(train_one, jobs, workers=ray_params.workers, address=ray_params.address,
                       label=f"training runs ({len(jobs)})")
 
