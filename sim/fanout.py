@@ -17,8 +17,10 @@ raised by ``fn`` itself (a UserError, a bug) is not retried: it is raised here a
 stage reports it as it would without Ray. ``shared`` is put into Ray's object store once and
 handed to every task (the evaluation's test episodes), instead of once per task.
 
-On a cluster the workers must see the workspace at the same path (a shared file system): the
-tasks read ``data/model`` and write ``models/`` there.
+On a cluster the workers must see the workspace at the same path (a shared file system): each task
+runs in the stage's working directory (a node that does not see it refuses the task in one line), reads
+``data/model`` and writes ``models/`` there, and imports the project from the same checkout
+(:func:`cluster_runtime_env`); the nodes need the pinned dependencies installed.
 """
 
 from __future__ import annotations
@@ -125,21 +127,50 @@ def _init(workers: int, address: str | None) -> None:
     if cluster is not None:
         check_cluster(cluster, "ray.address" if address else "RAY_ADDRESS")
     if cluster is None:
-        ray.init(num_cpus=workers, include_dashboard=False, configure_logging=False,
+        # address="local": a Ray of its own, even where another runs on this machine (ray.init() would join
+        # the one a `ray start` or another session left, and refuse num_cpus there)
+        ray.init(address="local", num_cpus=workers, include_dashboard=False, configure_logging=False,
                  object_store_memory=OBJECT_STORE_BYTES, log_to_driver=True)
     else:
         from common.errors import UserError
 
         try:
-            ray.init(address=cluster, configure_logging=False, log_to_driver=True)
+            ray.init(address=cluster, configure_logging=False, log_to_driver=True, runtime_env=cluster_runtime_env())
         except (ConnectionError, RuntimeError, ValueError) as exc:  # e.g. "auto" where no cluster runs
             reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:200]
             raise UserError(f"{'ray.address' if address else 'RAY_ADDRESS'} {cluster!r}: Ray could not join it "
                             f"({reason})") from None
 
 
-def fanout_task(fn: Callable, item: Any, shared: Any) -> Any:
-    """What a Ray worker runs (its process is titled ray::fanout_task while it does)."""
+#: What a task's process takes from the stage's environment on another node: its numba cache and threads.
+TASK_ENV = ("RIDEHAIL_NUMBA_CACHE", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS",
+            "NUMBA_NUM_THREADS")
+
+
+def cluster_runtime_env() -> dict:
+    """Ray's runtime environment of a stage's tasks on a cluster: this checkout on their ``PYTHONPATH`` (the
+    nodes see the workspace at the same path, :func:`fanout_task`, so numba also finds its compiled code
+    cached under the same source paths) and the stage's environment."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    return {"env_vars": {k: os.environ[k] for k in TASK_ENV if k in os.environ} | {"PYTHONPATH": str(root)}}
+
+
+def fanout_task(fn: Callable, item: Any, shared: Any, workspace: str) -> Any:
+    """What a Ray worker runs (its process is titled ray::fanout_task while it does), in the stage's
+    workspace: the jobs' paths are relative to it, and a worker's own directory is Ray's (on a cluster's
+    node, a folder of its session), where outputs written would be lost to the stage."""
+    if os.getcwd() != workspace:
+        if not os.path.isdir(workspace):
+            from common.errors import UserError
+
+            import socket
+
+            raise UserError(f"ray: the stage's workspace {workspace} is not on node {socket.gethostname()}: the "
+                            "cluster's nodes must see it at the same path (a shared file system; see "
+                            "docs/experiments.md)")
+        os.chdir(workspace)
     return fn(item, shared)
 
 
@@ -195,7 +226,7 @@ def run(fn: Callable[[Any, Any], Any], items: Sequence[Any], *, workers: int = 1
     try:
         task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES, retry_exceptions=False)(fanout_task)
         ref = ray.put(shared)
-        futures = [task.remote(fn, item, ref) for item in items]
+        futures = [task.remote(fn, item, ref, os.getcwd()) for item in items]
         try:
             pending = list(futures)
             with _bar(label, len(futures)) as bar:

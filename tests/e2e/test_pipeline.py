@@ -131,10 +131,14 @@ def full(ws):
 
 
 def temp_prefixes(declared: list[str]) -> list[str]:
-    """Where common.io.atomic_outputs writes an output before renaming it (``dir/.stem.tmpPID...``), and where
-    it moves the old version aside until the new set is in place (``dir/.stem.oldPID...``, deleted then)."""
+    """Where common.io.atomic_outputs writes an output before renaming it (``dir/.stem.tmpPID...``), where
+    it moves the old version aside until the new set is in place (``dir/.stem.oldPID...``, deleted then),
+    and the work area where a training run of an output folder trains until it has finished
+    (``dir/.training/name/``, common.contracts.training.work_stem)."""
     return [os.path.join(os.path.dirname(d), f".{os.path.splitext(os.path.basename(d))[0]}.{tag}")
-            for d in declared for tag in ("tmp", "old")]
+            for d in declared for tag in ("tmp", "old")] + \
+        [os.path.join(os.path.dirname(d.rstrip("/")), ".training", os.path.basename(d.rstrip("/"))) + "/"
+         for d in declared]
 
 
 def test_every_stage_reads_only_what_its_deps_declare(full):
