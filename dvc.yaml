@@ -28,6 +28,7 @@ stages:
       - pipeline/samplecity/demand.py
       - pipeline/samplecity/funnel.py
       - pipeline/samplecity/geometry.py
+      - pipeline/samplecity/hvfhv.py
       - pipeline/samplecity/lookup.py
       - pipeline/samplecity/month.py
       - pipeline/samplecity/paper.py
@@ -46,6 +47,7 @@ stages:
       - data.month
       - data.months
       - data.sample_rows
+      - data.sample_rows_fhvhv
       - data.urls
       - data.local
     outs:

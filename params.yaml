@@ -8,11 +8,12 @@ borough: Manhattan # borough whose zones form the network
 
 data:
   source: sample   # sample (offline sample city) | tlc (download) | local (files below)
-  service: yellow  # yellow (the paper's taxis) | fhvhv (High Volume FHV: Uber, Lyft, Via, Juno; from 2019-02; tlc or local)
+  service: yellow  # yellow (the paper's taxis) | fhvhv (High Volume FHV: Uber, Lyft, Via, Juno; from 2019-02)
   year: 2019       # the one month's year (2009 to 2100) when months is null
   month: 12        # and its month, 1 to 12
   months:          # several months instead of year/month: ["2019-10", "2019-11", "2019-12"] or "2019-10..2019-12"
   sample_rows: 6896317   # rows of each sample city month (the paper's December 2019 has 6,896,317)
+  sample_rows_fhvhv: 20000000  # the same with data.service fhvhv (a High Volume FHV month: about 20 million)
   urls:            # http(s) URLs of source tlc; the trips templates (yellow: trips, fhvhv: fhvhv_trips) may use {year} and {month}
     trips: 
       https://d37ci6vzurychx.cloudfront.net/trip-data/yellow_tripdata_{year:04d}-{month:02d}.parquet

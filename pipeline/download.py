@@ -21,7 +21,9 @@ The trips are those of ``data.service``: the yellow taxis (default), or the High
 Sources:
 
 * ``sample`` (default, offline): the sample city of :mod:`pipeline.samplecity`,
-  seeded by the top-level ``seed``;
+  seeded by the top-level ``seed``: ``data.sample_rows`` rows a month of yellow trips, or with
+  ``data.service: fhvhv`` its High Volume FHV edition (:mod:`pipeline.samplecity.hvfhv`,
+  ``data.sample_rows_fhvhv`` rows a month);
 * ``tlc``: the TLC's published files, from the URL templates in ``data.urls``
   (see :mod:`pipeline.http` for retries and resume; partial downloads are kept
   in ``data/cache/`` so an interrupted run continues where it stopped);
@@ -163,20 +165,24 @@ def from_sample(params: DownloadView, out: Path, raw_dir: Path) -> dict:
     """Generate the sample city into ``out`` (each month of ``data.months``); return the manifest entries."""
     d = params.data
     months = _months(params)
+    rows = d.service_sample_rows
+    # the yellow call as it always was: its facts and files are the default run's
+    service = {} if d.service == "yellow" else {"service": d.service}
     if len(months) == 1:
         (year, month), = months
-        facts = generate(out, rows=d.sample_rows, seed=params.seed, year=year, month=month)
+        facts = generate(out, rows=rows, seed=params.seed, year=year, month=month, **service)
     else:
-        facts = generate_months(out, rows=d.sample_rows, seed=params.seed, months=months, trips_dir=TRIPS)
+        facts = generate_months(out, rows=rows, seed=params.seed, months=months, trips_dir=TRIPS, **service)
     files = []
+    checks = {**CHECKS, TRIPS: trips_check(params)}
     for name in (*trips_names(months), ZONES, LOOKUP):
         path = out / name
         label = f"pipeline.samplecity output {name}"
         if not path.is_file():
             raise UserError(f"{label}: the generator did not write it")
-        _check(name, path, label)
+        _check(name, path, label, checks)
         files.append(_file_entry(path, name, generator="pipeline.samplecity"))
-    return {"seed": params.seed, "rows": d.sample_rows, "files": files,
+    return {"seed": params.seed, "rows": rows, "files": files,
             "generator": _relative(facts if facts is not None else {}, out, raw_dir)}
 
 

@@ -109,7 +109,8 @@ class DataParams(Section):
     # null: the one month data.year/data.month. Else a list of "YYYY-MM" (sorted here), or the range
     # "YYYY-MM..YYYY-MM"; data.year/data.month are then not used.
     months: list[str] | None
-    sample_rows: Annotated[int, Field(ge=10_000, le=50_000_000)]  # per month
+    sample_rows: Annotated[int, Field(ge=10_000, le=50_000_000)]  # per month (service yellow)
+    sample_rows_fhvhv: Annotated[int, Field(ge=10_000, le=50_000_000)]  # per month (service fhvhv)
     urls: UrlParams
     http: HttpParams
     local: LocalParams
@@ -135,6 +136,11 @@ class DataParams(Section):
         return [parse_month(m) for m in self.months] if self.months else [(self.year, self.month)]
 
     @property
+    def service_sample_rows(self) -> int:
+        """The sample city's rows per month of ``service``."""
+        return self.sample_rows_fhvhv if self.service == "fhvhv" else self.sample_rows
+
+    @property
     def trips_template(self) -> str:
         """The trips URL template of ``service``."""
         return self.urls.fhvhv_trips if self.service == "fhvhv" else self.urls.trips
@@ -147,9 +153,6 @@ class DataParams(Section):
     @model_validator(mode="after")
     def _fhvhv_months(self) -> "DataParams":
         if self.service == "fhvhv":
-            if self.source == "sample":
-                raise ValueError("data.service is 'fhvhv' but data.source is 'sample': the sample city is a "
-                                 "yellow-taxi month; set data.source to tlc or local for the High Volume FHV records")
             early = [month_label(*m) for m in self.month_list if m < FHVHV_FIRST_MONTH]
             if early:
                 key = "data.months" if self.months else "data.year/data.month"

@@ -105,7 +105,8 @@ from pipeline.samplecity.demand import (
 from pipeline.samplecity.funnel import Categories, category_sizes
 from pipeline.samplecity.geometry import FREE_SEEDS, FT_PER_MI, target_positions
 from pipeline.samplecity.lookup import ISOLATED, id_index, write_lookup
-from pipeline.samplecity.month import TripFacts, write_trips
+from pipeline.samplecity import hvfhv
+from pipeline.samplecity.month import Edition, TripFacts, write_trips
 from pipeline.samplecity.paper import (
     CALIBRATED_MONTH, CALIBRATED_YEAR, FULL_MONTH_ROWS, PAPER_ARRIVALS_10H, TABLE_HOURS, paper_distance_table,
     paper_funnel, paper_trip_counts,
@@ -123,10 +124,13 @@ GENERATOR_VERSION = "2.1"
 #: rarest dirt kind 3), which still lets every step of the funnel be checked.
 MIN_ROWS = 10_000
 LAST_YEAR = 2100  # as data.year
+#: The parameter that sets a month's rows, per service (as messages name it).
+ROWS_PARAM = {"yellow": "data.sample_rows", "fhvhv": "data.sample_rows_fhvhv"}
 STREAMS = ("zones", "model", "plan", "trips")  # one spawned SeedSequence child each, in this order
 
 
-def _check_args(out_dir: Path, rows: object, seed: object, months: list, param: str) -> Path:
+def _check_args(out_dir: Path, rows: object, seed: object, months: list, param: str,
+                service: str = "yellow") -> Path:
     for year, month in months:
         if isinstance(year, bool) or not isinstance(year, int) or not isinstance(month, int) \
                 or not 1 <= month <= 12 or not FIRST_MONTH <= (year, month) <= (LAST_YEAR, 12):
@@ -136,7 +140,8 @@ def _check_args(out_dir: Path, rows: object, seed: object, months: list, param: 
                 "use data.source=tlc (download) or data.source=local for other months"
             )
     if isinstance(rows, bool) or not isinstance(rows, (int, np.integer)) or rows < MIN_ROWS:
-        raise UserError(f"data.sample_rows: expected an integer of at least {MIN_ROWS:,}, got {rows!r}")
+        raise UserError(f"{ROWS_PARAM.get(service, 'data.sample_rows')}: expected an integer of at least "
+                        f"{MIN_ROWS:,}, got {rows!r}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise UserError(f"seed: expected a non-negative integer, got {seed!r}")
     out_dir = Path(out_dir)
@@ -166,8 +171,9 @@ def _city(out_dir: Path, seed: int):
     return gdf, zm
 
 
-def _month(path: Path, zm, rows: int, seed: int, cal: MonthCalendar):
-    """Write the month ``cal``'s trips to ``path``; return its categories, planned dropoffs and trip facts."""
+def _month(path: Path, zm, rows: int, seed: int, cal: MonthCalendar, edition: Edition | None = None):
+    """Write the month ``cal``'s trips to ``path`` (in ``edition``'s layout; default the yellow taxis'); return
+    its categories, planned dropoffs and trip facts."""
     seeds = _seeds(seed, cal)
     late = None
     if not cal.december:  # the late days at the first three weeks' rates of the full month
@@ -176,14 +182,33 @@ def _month(path: Path, zm, rows: int, seed: int, cal: MonthCalendar):
     cats = category_sizes(rows, late)
     dropoffs = zm.table_counts(cats.table)
     plan = plan_month(cats, dropoffs, np.random.default_rng(seeds["plan"]), cal)
-    trips = write_trips(path, zm, plan, seeds["trips"])
+    trips = write_trips(path, zm, plan, seeds["trips"], edition)
     if trips.rows != cats.rows:
         raise RuntimeError(f"sample city wrote {trips.rows} rows for {cal.label}, planned {cats.rows}")
     return cats, plan, dropoffs, trips
 
 
+def _edition(service: str, zm) -> tuple[Edition | None, dict]:
+    """The month's layout for ``service`` (None: the yellow taxis') and what the manifest says of it."""
+    if service == "yellow":
+        return None, {}
+    if service != "fhvhv":
+        raise UserError(f"data.service: the sample city makes yellow or fhvhv months, got {service!r}")
+    medians = hvfhv.wait_medians(zm)
+    edition = Edition(hvfhv.trips_schema(), lambda cols, day, day_seed: hvfhv.hvfhv_table(
+        cols, day, zm, medians, hvfhv.day_stream(day_seed)))
+    return edition, {"service": service, **hvfhv.facts(zm, medians, paper_distance_table()[0])}
+
+
+def _yellow_only(facts: dict, service: str) -> dict:
+    """The facts without the yellow cleaning funnel's (expected and the paper's) for another service, whose
+    rules are not the appendix's."""
+    return facts if service == "yellow" else {k: v for k, v in facts.items()
+                                              if k not in ("expected_funnel", "paper_funnel")}
+
+
 def generate(out_dir: Path, *, rows: int, seed: int, year: int = CALIBRATED_YEAR,
-             month: int = CALIBRATED_MONTH) -> dict:
+             month: int = CALIBRATED_MONTH, service: str = "yellow") -> dict:
     """Write ``trips.parquet``, ``taxi_zones.zip`` and ``taxi_zone_lookup.csv`` into ``out_dir``.
 
     ``rows`` is the month's row count (``data.sample_rows``; the paper's 6,896,317 by default),
@@ -192,35 +217,38 @@ def generate(out_dir: Path, *, rows: int, seed: int, year: int = CALIBRATED_YEAR
     the facts for the download manifest: category sizes, the funnel the cleaning stage should find,
     the geometry's residuals and the demand calibration.
     """
-    out_dir = _check_args(out_dir, rows, seed, [(year, month)], "data.year/data.month")
+    out_dir = _check_args(out_dir, rows, seed, [(year, month)], "data.year/data.month", service)
     cal = MonthCalendar(year, month)
     gdf, zm = _city(out_dir, int(seed))
-    cats, plan, dropoffs, trips = _month(out_dir / "trips.parquet", zm, int(rows), int(seed), cal)
+    edition, edition_facts = _edition(service, zm)
+    cats, plan, dropoffs, trips = _month(out_dir / "trips.parquet", zm, int(rows), int(seed), cal, edition)
     month_facts = _month_facts(cats, plan, dropoffs, trips)
-    return {**_head(int(rows), int(seed)), "month": cal.label,
-            "categories": month_facts["categories"], "expected_funnel": month_facts["expected_funnel"],
-            "paper_funnel": paper_funnel(), "geometry": _geometry(gdf), "demand": month_facts["demand"]}
+    return _yellow_only({**_head(int(rows), int(seed)), **edition_facts, "month": cal.label,
+                         "categories": month_facts["categories"], "expected_funnel": month_facts["expected_funnel"],
+                         "paper_funnel": paper_funnel(), "geometry": _geometry(gdf), "demand": month_facts["demand"]},
+                        service)
 
 
 def generate_months(out_dir: Path, *, rows: int, seed: int, months: list[tuple[int, int]],
-                    trips_dir: str = "trips.parquet") -> dict:
+                    trips_dir: str = "trips.parquet", service: str = "yellow") -> dict:
     """Several months: ``taxi_zones.zip`` and ``taxi_zone_lookup.csv`` into ``out_dir``, and each month's
     trips (``rows`` rows each) into ``out_dir/trips_dir/YYYY-MM.parquet``, one month at a time.
 
     A month's file is the one :func:`generate` writes for it alone. Returns the facts: those of
     the city, and per month (``by_month``) its categories, expected funnel and demand.
     """
-    out_dir = _check_args(out_dir, rows, seed, list(months), "data.months")
+    out_dir = _check_args(out_dir, rows, seed, list(months), "data.months", service)
     gdf, zm = _city(out_dir, int(seed))
+    edition, edition_facts = _edition(service, zm)
     (out_dir / trips_dir).mkdir()
     by_month = {}
     for year, month in months:
         cal = MonthCalendar(year, month)
         path = out_dir / trips_dir / f"{cal.label}.parquet"
-        cats, plan, dropoffs, trips = _month(path, zm, int(rows), int(seed), cal)
-        by_month[cal.label] = _month_facts(cats, plan, dropoffs, trips)
-    return {**_head(int(rows), int(seed)), "months": list(by_month), "paper_funnel": paper_funnel(),
-            "geometry": _geometry(gdf), "by_month": by_month}
+        cats, plan, dropoffs, trips = _month(path, zm, int(rows), int(seed), cal, edition)
+        by_month[cal.label] = _yellow_only(_month_facts(cats, plan, dropoffs, trips), service)
+    return _yellow_only({**_head(int(rows), int(seed)), **edition_facts, "months": list(by_month),
+                         "paper_funnel": paper_funnel(), "geometry": _geometry(gdf), "by_month": by_month}, service)
 
 
 def _head(rows: int, seed: int) -> dict:

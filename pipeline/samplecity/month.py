@@ -9,6 +9,7 @@ from __future__ import annotations
 import datetime as dt
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -278,6 +279,15 @@ def calendar(cal: MonthCalendar) -> list[dt.date]:
     return cal.file_order()
 
 
+@dataclass(frozen=True)
+class Edition:
+    """Another layout of the month's records: its Arrow schema, and a day's rows as a table of it
+    (``table(cols, day, day_seed)``, ``day_seed`` the day's SeedSequence)."""
+
+    schema: object
+    table: Callable
+
+
 @dataclass
 class TripFacts:
     rows: int = 0
@@ -287,8 +297,13 @@ class TripFacts:
     by_category: dict | None = None
 
 
-def write_trips(path: Path, zm: ZoneModel, plan: MonthPlan, seed: np.random.SeedSequence) -> TripFacts:
-    """Generate the month day by day (one spawned stream per day) and write ~1M-row row groups."""
+def write_trips(path: Path, zm: ZoneModel, plan: MonthPlan, seed: np.random.SeedSequence,
+                edition: Edition | None = None) -> TripFacts:
+    """Generate the month day by day (one spawned stream per day) and write ~1M-row row groups.
+
+    ``edition`` turns each day's rows into another layout's records (the HVFHV edition,
+    :mod:`.hvfhv`); by default they are the TLC's yellow-taxi records (:func:`to_arrow`).
+    """
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -296,7 +311,8 @@ def write_trips(path: Path, zm: ZoneModel, plan: MonthPlan, seed: np.random.Seed
     facts = TripFacts(by_category={})
     buffer: list = []
     buffered = 0
-    with pq.ParquetWriter(path, trips_schema(), compression="snappy") as writer:
+    schema = trips_schema() if edition is None else edition.schema
+    with pq.ParquetWriter(path, schema, compression="snappy") as writer:
         days = calendar(plan.cal)
         for day, day_seed in zip(days, seed.spawn(len(days))):
             cols = day_rows(day_seed, zm, plan, day)
@@ -304,7 +320,7 @@ def write_trips(path: Path, zm: ZoneModel, plan: MonthPlan, seed: np.random.Seed
                 continue
             n = len(cols["pickup_s"])
             _count(facts, cols, ids)
-            buffer.append(to_arrow(cols, day))
+            buffer.append(to_arrow(cols, day) if edition is None else edition.table(cols, day, day_seed))
             buffered += n
             while buffered >= ROW_GROUP_ROWS:
                 table = pa.concat_tables(buffer)

@@ -249,7 +249,6 @@ def test_a_month_before_the_hvfhv_records_is_one_line(tmp_path):
     ({"data.service": "taxi"}, "'data.service'.*'yellow' or 'fhvhv'"),
     ({"demand.arrival_time": "request"}, "demand.arrival_time is 'request'.*data.service is 'yellow'"),
     ({"demand.arrival_time": "dropoff"}, "'demand.arrival_time'.*'pickup' or 'request'"),
-    ({"data.service": "fhvhv"}, "data.source is 'sample'"),
     ({"data.urls.fhvhv_trips": "ftp://x/{year}"}, "'data.urls.fhvhv_trips'.*http"),
 ])
 def test_bad_service_params_are_one_line(changes, message):
