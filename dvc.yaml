@@ -66,6 +66,7 @@ stages:
       - common/contracts/__init__.py
       - common/contracts/demand_model.py
       - common/contracts/modelling_set.py
+      - common/contracts/waits.py
       - pipeline/__init__.py
       - pipeline/clean.py
       - pipeline/clean_fhvhv.py
@@ -73,6 +74,7 @@ stages:
       - pipeline/rules.py
       - pipeline/schema.py
       - pipeline/tlc.py
+      - pipeline/waits.py
       # one month's file, or the directory of one file per month of data.months
       - data/raw/trips.parquet
       - data/raw/taxi_zone_lookup.csv
@@ -91,6 +93,10 @@ stages:
           cache: false
           persist: true
       - results/clean/daily_counts.csv:
+          cache: false
+          persist: true
+      # the wait to pickup per zone with demand.arrival_time: request (common/contracts/waits.py)
+      - results/clean/waits.json:
           cache: false
           persist: true
 

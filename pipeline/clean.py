@@ -27,7 +27,9 @@ Outputs: ``data/clean/trips.parquet`` (the modelling set, sorted),
 ``results/clean/funnel.json`` (``{"steps": [{"name", "rows"}...], "rules": ...}``;
 ``rules`` counts, among the rows entering ``clean``, those failing each rule; a
 row may fail several) and ``results/clean/daily_counts.csv`` (rows passing
-``clean`` per pickup date: the paper's histogram of trip dates).
+``clean`` per pickup date: the paper's histogram of trip dates) and ``results/clean/waits.json``
+(with ``demand.arrival_time: request``, the modelling set's wait to pickup per zone,
+:mod:`common.contracts.waits`; otherwise a document saying there is none).
 
 Several months (``data.months``; the download manifest lists them) are cleaned one at a time
 (:func:`run_months`): each month's file gets its own streaming pass, its window rows are
@@ -60,14 +62,18 @@ from common import paths
 from common.errors import UserError, run_main
 from common.io import atomic_outputs, prepare_outputs, read_json, write_json
 from common.contracts import modelling_set
+from common.contracts import waits as waits_contract
 from common.contracts.demand_model import DAY_S
 from common.params import load
-from pipeline import clean_fhvhv, schema
+from pipeline import clean_fhvhv, schema, waits
 from pipeline.schema import CleanParams, CleanView, DemandParams, clock_seconds, month_label
 from pipeline.rules import Reading, Rule, in_month, kept_columns
 from pipeline.tlc import (borough_ids, manifest_months, manifest_service, origin_label, read_lookup, scan_trips,
                           trips_names)
 
+#: Why a run has no waits to pickup (:mod:`common.contracts.waits`).
+NO_WAITS = ("the wait to pickup (on_scene_datetime - request_datetime) is counted with demand.arrival_time: request "
+            "(High Volume FHV, 24-column layout) only")
 STEPS = ("raw", "window", "manhattan", "clean", "before_holiday", "weekdays")
 OUTPUT_COLUMNS = paths.CLEAN_COLUMNS
 FOUND_VALUES = 3  # most frequent failing values an empty-step message quotes per rule
@@ -249,6 +255,7 @@ class MonthResult:
     daily: pl.DataFrame
     empty: str | None
     meta: dict  # the reading's (the HVFHV layout, the rules it could not apply); empty for a yellow month
+    waits: pl.DataFrame | None = None  # trips per pickup zone and wait (pipeline.waits), on the request clock
 
 
 def window_rows(lf: pl.LazyFrame, window: pl.Expr, label: str) -> tuple[int, pl.DataFrame]:
@@ -290,14 +297,17 @@ def clean_month(p: CleanParams, zone_ids: list[int], f: MonthFile, borough: str,
         .sort("date")
     )
     kept_q = lf.filter(masks["weekdays"]).select(reading.kept)
-    counts, daily, kept = pl.collect_all([counts_q, daily_q, kept_q])
+    queries = [counts_q, daily_q, kept_q]
+    if reading.wait is not None:  # the modelling set's waits to pickup
+        queries.append(waits.month_counts(lf.filter(masks["weekdays"]), reading.wait))
+    counts, daily, kept, *month_waits = pl.collect_all(queries)
     kept = kept.sort(SORT_KEYS)
     row = counts.row(0, named=True)
     steps = [{"name": name, "rows": int(row[name])} for name in STEPS]
     failed = [{"name": name, "failed": int(row[f"rule:{name}"])} for name in rule_exprs]
     empty = _empty_step_reason({"steps": steps, "rules": failed}, lf, entering_clean, p, borough, lookup_label,
                                f.year, f.month, month_param, span, reading.specs)
-    return MonthResult(kept, steps, failed, daily, empty, reading.meta)
+    return MonthResult(kept, steps, failed, daily, empty, reading.meta, month_waits[0] if month_waits else None)
 
 
 def run(p: CleanParams, borough: str, trips_path, lookup_path, year: int, month: int,
@@ -314,7 +324,8 @@ def run(p: CleanParams, borough: str, trips_path, lookup_path, year: int, month:
 
 
 def run_months(p: CleanParams, borough: str, files: list[MonthFile], lookup_path, lookup_label: str | None = None,
-               sink: KeptSink | None = None, demand: DemandParams = PAPER_BINS, service: str = "yellow"):
+               sink: KeptSink | None = None, demand: DemandParams = PAPER_BINS, service: str = "yellow",
+               wait_counts: list | None = None):
     """:func:`run` over several months' files, one month at a time: (modelling set, funnel, daily counts).
 
     Each month goes through :func:`clean_month` on its own, so the stage holds one month's window
@@ -328,7 +339,8 @@ def run_months(p: CleanParams, borough: str, files: list[MonthFile], lookup_path
     ``demand.bins``; with several bins it lists them too (``bins``), for the stages after clean
     (one bin is the window itself, so a one-bin funnel lists none). A step that leaves no rows in
     any month raises :class:`EmptyStep` naming that month's file (the first such), after every
-    month is counted, so the funnel is complete.
+    month is counted, so the funnel is complete. Given a list ``wait_counts``, each month's waits to pickup
+    (on the request clock; :func:`pipeline.waits.month_counts`) are appended to it.
     """
     lookup_label = lookup_label or str(lookup_path)
     lookup = read_lookup(lookup_path, lookup_label)
@@ -341,6 +353,8 @@ def run_months(p: CleanParams, borough: str, files: list[MonthFile], lookup_path
         if sink is not None:
             sink(r.kept)
             r.kept = None
+        if wait_counts is not None and r.waits is not None:
+            wait_counts.append(r.waits)
         results.append(r)
     meta = {"borough": borough, "window": list(span), **({"bins": bins} if len(bins) > 1 else {}),
             "weekdays": list(p.weekdays), "holiday_cutoff": p.holiday_cutoff,
@@ -474,18 +488,20 @@ def month_files(manifest: dict) -> list[MonthFile]:
 def main(argv: list[str] | None = None) -> None:
     params = load(CleanView)
     manifest = read_json(paths.RAW_MANIFEST)
-    outputs = (paths.CLEAN_TRIPS, paths.FUNNEL, paths.DAILY_COUNTS)
+    outputs = (paths.CLEAN_TRIPS, paths.FUNNEL, paths.DAILY_COUNTS, waits_contract.PATH)
     prepare_outputs(*outputs)  # completes a killed run's replacement first: the funnel-only write must not mix
     try:
-        with atomic_outputs(*outputs) as (t_trips, t_funnel, t_daily):
+        with atomic_outputs(*outputs) as (t_trips, t_funnel, t_daily, t_waits):
+            wait_counts: list = []
             with KeptSink(t_trips) as sink:  # the modelling set written month by month
                 _, funnel, daily = run_months(
                     params.clean, params.borough, month_files(manifest), paths.RAW_LOOKUP,
                     lookup_label=origin_label(paths.RAW_LOOKUP, manifest), sink=sink,
-                    demand=params.demand, service=manifest_service(manifest),
+                    demand=params.demand, service=manifest_service(manifest), wait_counts=wait_counts,
                 )
             write_json(t_funnel, funnel)
             daily.write_csv(t_daily)
+            waits_contract.write(t_waits, waits.summarise(wait_counts) if wait_counts else None, NO_WAITS)
     except EmptyStep as exc:  # nothing of the block was kept; the funnel alone is written, as the diagnosis
         write_funnel_only(exc.funnel)
         raise UserError(f"{exc}; funnel written to {paths.FUNNEL}") from None

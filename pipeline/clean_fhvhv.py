@@ -26,6 +26,7 @@ from pathlib import Path
 import polars as pl
 
 from common.errors import UserError
+from pipeline import waits
 from pipeline.fhvhv import LAYOUT_24, LAYOUT_NAMES, SR_SHARED, YES, scan_fhvhv
 from pipeline.rules import Reading, Rule, in_month, kept_columns
 from pipeline.schema import FhvhvCleanParams
@@ -84,6 +85,8 @@ def reading(p: FhvhvCleanParams, path: str | Path, label: str, year: int, month:
     specs, skipped = rule_specs(p, f.layout, year, month, month_param, arrival_time)
     trip_s = specs["trip_time"].value
     distance = pl.col("trip_miles") if f.layout == LAYOUT_24 else pl.lit(None, dtype=pl.Float64)
+    # the request clock counts the companies' own service level, the wait from request to on-scene
+    wait = waits.wait_seconds() if arrival_time == "request" else None
     return Reading(f.frame, ARRIVAL[arrival_time], specs, kept_columns(ARRIVAL[arrival_time], "dropoff", trip_s,
                                                                        distance),
-                   {"layout": f.layout, "not_applied": skipped})
+                   {"layout": f.layout, "not_applied": skipped}, wait)

@@ -31,6 +31,7 @@ class Reading:
     specs: dict[str, Rule]   # the ``clean`` step's rules, by name
     kept: list[pl.Expr]      # the modelling set's columns (common.paths.CLEAN_COLUMNS), in order
     meta: dict = field(default_factory=dict)  # what the funnel says of the file beyond its counts
+    wait: pl.Expr | None = None  # the wait to pickup (s) of a request (pipeline.waits), where clean counts it
 
 
 def in_month(col: str, year: int, month: int, param: str, name: str | None = None) -> Rule:

@@ -3,6 +3,10 @@ and the one function that writes and the one that reads each.
 
 * :mod:`~common.contracts.demand_model`: the calibrated demand model (``data/model``), written by
   ``pipeline.demand``, read by the simulator; where ``pipeline`` and ``sim`` meet;
+* :mod:`~common.contracts.modelling_set`: the service and arrival clock of the modelling set (the funnel,
+  ``model.json``);
+* :mod:`~common.contracts.waits`: the observed wait to pickup per zone (``results/clean/waits.json``),
+  written by ``clean`` on the request clock, read by the fits report;
 * :mod:`~common.contracts.fits`: the fit stage's per-zone and per-bin tables and the held-out
   validation, as the fits report reads them;
 * :mod:`~common.contracts.training`: a trained policy's folder (``models/ppo/fleet_<m>/seed_<s>``:
