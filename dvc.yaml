@@ -226,6 +226,8 @@ stages:
       - common/contracts/__init__.py
       - common/contracts/demand_model.py
       - common/contracts/fits.py
+      - common/contracts/modelling_set.py
+      - common/contracts/waits.py
       - reports/__init__.py
       - reports/figures.py
       - reports/html.py
@@ -236,6 +238,7 @@ stages:
       - paper
       - results/clean/funnel.json
       - results/clean/daily_counts.csv
+      - results/clean/waits.json
       - results/zones/summary.json
       - results/zones/shapes.geojson
       - results/zones/distances.csv

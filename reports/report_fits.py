@@ -6,7 +6,10 @@ demand table beside the paper's, QQ plots for the paper's example zones and for
 every selected zone, the goodness-of-fit table, the time bins (with several, the day's demand
 profile and the per-bin fits as a heat map of zone x bin; with one, its constant-rate tests),
 per-day means, and heatmaps of the demand model's matrices with our distances against the
-paper's table.
+paper's table. It names the service and the arrival clock of the trips (``model.json``,
+:mod:`common.contracts.modelling_set`) where they are not the paper's yellow pickups, and on the request
+clock shows the observed wait to pickup per network zone (``results/clean/waits.json``,
+:mod:`common.contracts.waits`).
 """
 
 from __future__ import annotations
@@ -20,7 +23,8 @@ from matplotlib.patches import Patch
 from scipy import stats
 
 from common import paths
-from common.contracts import demand_model
+from common.contracts import demand_model, modelling_set
+from common.contracts import waits as waits_contract
 from common.contracts import fits as contract
 from common.contracts.fits import (
     CONSTANCY_FWER, NB_BETTER, NB_NO_BETTER, POISSON_HOLDS, POISSON_MISSES, TOO_FEW, TOO_FEW_DAYS, VERDICTS,
@@ -49,6 +53,19 @@ FUNNEL_LABELS = {
     "before_holiday": "pickup before the holiday cut-off",
     "weekdays": "weekdays only (the modelling set)",
 }
+
+
+#: How the report names a service's trips (``model.json``'s ``service``, :mod:`common.contracts.modelling_set`).
+SERVICE_TITLES = {"yellow": "yellow", "fhvhv": "High Volume FHV (Uber, Lyft, Via, Juno)"}
+#: What a passenger's arrival is on each clock (``demand.arrival_time``), as the text names it.
+ARRIVAL_WORDS = {"pickup": "pickup", "request": "request"}
+
+
+def funnel_labels(arrival_time: str) -> dict[str, str]:
+    """:data:`FUNNEL_LABELS` on the arrival clock: its steps read the request time on the request clock."""
+    word = ARRIVAL_WORDS[arrival_time]
+    return {k: v.replace("pickup ", f"{word} ", 1) if k in ("window", "before_holiday") else v
+            for k, v in FUNNEL_LABELS.items()}
 
 
 def paper_funnel() -> list[int]:
@@ -343,7 +360,8 @@ def distance_scatter(ours: np.ndarray, paper: np.ndarray) -> str:
 
 
 # ------------------------------------------------------------------------------ context
-def funnel_rows(steps: list[dict], paper: list[int], by_month: list[dict] | None = None) -> list[dict]:
+def funnel_rows(steps: list[dict], paper: list[int], by_month: list[dict] | None = None,
+                labels: dict[str, str] = FUNNEL_LABELS) -> list[dict]:
     """The funnel table's rows. With several months (the funnel's ``by_month``) ``rows`` is the total and
     ``months`` each month's rows (the table then shows no difference from the paper's one month)."""
     rows = []
@@ -351,7 +369,7 @@ def funnel_rows(steps: list[dict], paper: list[int], by_month: list[dict] | None
         p = paper[k] if k < len(paper) else None
         prev = steps[k - 1]["rows"] if k else None
         row = {
-            "name": s["name"], "label": FUNNEL_LABELS.get(s["name"], ""), "rows": s["rows"], "paper": p,
+            "name": s["name"], "label": labels.get(s["name"], ""), "rows": s["rows"], "paper": p,
             "diff_pct": 100 * (s["rows"] - p) / p if p and not by_month else None,
             "kept_pct": 100 * s["rows"] / prev if prev else None,
         }
@@ -471,6 +489,37 @@ def bins_context(bins: pl.DataFrame, model: dict, selected: list[int]) -> dict:
     return ctx
 
 
+def waits_figure(rows: list[dict]) -> str:
+    """Each network zone's wait to pickup (rows by median): 10th-90th percentile line, quartile box, median."""
+    fig, ax = new_figure(figsize=(7, 1.2 + 0.12 * len(rows)))
+    y = np.arange(len(rows))
+    q = np.array([r["quantiles_min"] for r in rows]).reshape(len(rows), len(waits_contract.QUANTILES))
+    ax.hlines(y, q[:, 0], q[:, 4], color=OURS_COLOR, lw=0.8)
+    ax.barh(y, q[:, 3] - q[:, 1], left=q[:, 1], height=0.6, color=OURS_COLOR, alpha=0.35)
+    ax.scatter(q[:, 2], y, s=8, color=OURS_COLOR, zorder=3)
+    ax.set_yticks(y, [str(r["LocationID"]) for r in rows], fontsize=5)
+    ax.set_xlim(left=0)
+    ax.set_xlabel("wait to pickup, on_scene - request (min)")
+    ax.set_ylabel("zone, by median wait")
+    ax.set_title("line: 10th-90th percentile; box: quartiles; dot: median", fontsize=7)
+    return svg_text(fig)
+
+
+def waits_context(w: waits_contract.Waits | None, network: list[int], model_zones: list[int],
+                  names: dict[int, str]) -> dict | None:
+    """The wait-to-pickup section (results/clean/waits.json, on the request clock): the network zones' rows by
+    median, the network's and the model's zones' means, the figure; None where the run has no waits."""
+    if w is None:
+        return None
+    net = set(network)
+    rows = sorted(({"LocationID": z.location_id, "zone": names.get(z.location_id, ""), "trips": z.trips,
+                    "waits": z.waits, "mean_s": z.mean_s, "median_s": z.median_s, "p90_s": z.p90_s,
+                    "quantiles_min": [x / 60 for x in z.quantiles_s]}
+                   for z in w.zones if z.location_id in net and z.waits), key=lambda r: (r["median_s"], r["LocationID"]))
+    return {"rows": rows, "network": w.of(network), "model": w.of(model_zones), "n_network": len(network),
+            "figure": inline_svg(waits_figure(rows)) if rows else None}
+
+
 def build_context(p) -> dict:
     f = contract.read()
     funnel, daily, zsum, fit_zones, fit_daily, qq, selection = (
@@ -478,6 +527,7 @@ def build_context(p) -> dict:
     dm = demand_model.read(paths.MODEL_DIR)
     model = dm.info
     ids = list(dm.zone_ids)
+    trips_are = modelling_set.of(model, paths.MODEL_DIR / demand_model.MODEL_FILE)
 
     with_qq = set(qq["LocationID"].unique().to_list())
     qq_zones = [z for z in p.qq_zones if z in with_qq]
@@ -489,10 +539,17 @@ def build_context(p) -> dict:
     rate_h = dm.rate * 3600
     tested = fit_zones.filter(pl.col("flag") == "ok")
     sel = fit_zones.filter(pl.col("selected")).sort("rank")
+    network = f.zones.filter(pl.col("in_network").cast(pl.Boolean))["LocationID"].to_list()
+    names = dict(zip(fit_zones["LocationID"].to_list(), fit_zones["zone"].to_list()))
     return {
-        "title": "Demand model fits: NYC TLC yellow trips",
+        "title": f"Demand model fits: NYC TLC {SERVICE_TITLES[trips_are.service]} trips",
         "model": model,
-        "funnel": funnel_rows(funnel["steps"], paper_steps, funnel.get("by_month")),
+        "trips_are": trips_are,
+        "service_title": SERVICE_TITLES[trips_are.service],
+        "service_named": trips_are != modelling_set.DEFAULT,  # the paper's yellow pickups name nothing new
+        "arrival_word": ARRIVAL_WORDS[trips_are.arrival_time],
+        "funnel": funnel_rows(funnel["steps"], paper_steps, funnel.get("by_month"),
+                              funnel_labels(trips_are.arrival_time)),
         "funnel_fig": inline_svg(funnel_figure(funnel["steps"], paper_steps, funnel.get("by_month"))),
         "months": funnel.get("months"),
         "months_text": months_text(funnel, model),
@@ -525,6 +582,8 @@ def build_context(p) -> dict:
         "dist_cmp": dist_cmp,
         "holdout": holdout_context(f.holdout, fit_zones),  # a new figure, after every figure made before it
         "bins": bins_context(f.bins, model, sel["LocationID"].to_list()),  # and these after it
+        # and the waits' last: the other figures are those of a run without them
+        "waits": waits_context(waits_contract.read(waits_contract.PATH), network, ids, names),
         "min_arrivals": selection.get("min_arrivals"),
         "footer": f"Generated by reports.report_fits from {model.get('source')} data, {months_text(funnel, model)}.",
     }
