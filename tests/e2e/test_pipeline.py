@@ -142,6 +142,12 @@ def test_every_stage_reads_only_what_its_deps_declare(full):
 
     A stage may also read its own outputs (a persistent checkpoint) and params.yaml (its params).
     """
+    problems = undeclared_reads(full, full.parent / AUDIT_LOG)
+    assert not problems, "\n".join(problems)
+
+
+def undeclared_reads(full, log) -> list[str]:
+    """The files a stage of the workspace ``full`` read (``log``, tests/audit) that its deps do not declare."""
     import yaml
 
     stages = yaml.safe_load((full / "dvc.yaml").read_text())["stages"]
@@ -149,7 +155,7 @@ def test_every_stage_reads_only_what_its_deps_declare(full):
     for name, st in stages.items():
         by_module.setdefault(st["cmd"].split()[2], []).append(name)
     reads: dict[str, set[str]] = {}
-    for line in (full.parent / AUDIT_LOG).read_text().splitlines():
+    for line in log.read_text().splitlines():
         module, path = line.split("\t", 1)
         reads.setdefault(module, set()).add(path)
     assert set(by_module) <= set(reads), f"stages that logged nothing: {set(by_module) - set(reads)}"
@@ -170,7 +176,7 @@ def test_every_stage_reads_only_what_its_deps_declare(full):
                 continue  # the stage reading back what it is writing
             if not any(rel == d or rel.startswith(d.rstrip("/") + "/") for d in declared):
                 problems.append(f"{names}: reads {rel}")
-    assert not problems, "\n".join(problems)
+    return problems
 
 
 def test_lambda_of_the_20_zones_is_the_published_matrix(ws):
@@ -379,4 +385,29 @@ def test_hourly_bins_run_through_the_pipeline(tmp_path_factory):
             assert sum(by_bin["arrivals"]) == pytest.approx(fleet[name]["arrivals"]), name
     settings = json.loads(next((root / "models/ppo").glob("fleet_*/seed_0/summary.json")).read_text())
     assert settings["state"]["decisions"] == 2 * 2 * 144  # smoke: 2 iterations of 2 episodes of 144 decisions
+    assert "up to date" in dvc("status", cwd=root).stdout
+
+
+def test_the_hvfhv_sample_city_on_the_request_clock_runs_through_the_pipeline(tmp_path_factory):
+    """data.service fhvhv on the sample city, demand.arrival_time request, small settings: every stage under
+    dvc repro (each reading only its declared deps), model.json naming the service and the clock, the fits
+    report's wait-to-pickup section, the results report; about a minute (no Ray: ray.workers 1)."""
+    hvfhv = {"data.service": "fhvhv", "demand.arrival_time": "request", "data.sample_rows_fhvhv": 30_000,
+             "ppo.profile": "smoke", "ppo.seeds": 1, "eval.episodes": 1, "ppo.sweep.alphas": [10.0],
+             "sim.horizon_s": 3600, "eval.policies": ["PPO", "MaxWeight", "None"], "ray.workers": 1}
+    root = make_workspace(tmp_path_factory.mktemp("hvfhv"), hvfhv)
+    log = root.parent / "hvfhv_reads.log"
+    dvc("repro", cwd=root, extra_env=audit_env(root, log))
+    # the data stages and the reports (training in the stage's own process, ray.workers 1, reads its scratch
+    # folder models/.training, which no stage declares: not this test's concern)
+    problems = [p for p in undeclared_reads(root, log) if not p.startswith(("['train']", "['sweep']"))]
+    assert not problems, "\n".join(problems)
+    manifest = json.loads((root / "data/raw/manifest.json").read_text())
+    assert manifest["service"] == "fhvhv" and manifest["generator"]["edition"] == "fhvhv"
+    model = json.loads((root / "data/model/model.json").read_text())
+    assert (model["service"], model["arrival_time"], model["layouts"]) == ("fhvhv", "request", {"2019-12": "24-column"})
+    assert json.loads((root / "results/clean/waits.json").read_text())["available"] is True
+    fits = (root / "reports/fits.html").read_text()
+    assert "High Volume FHV" in fits and '<h2 id="waits">' in fits and "synthetic" in fits
+    assert (root / "reports/results.html").stat().st_size > 10_000
     assert "up to date" in dvc("status", cwd=root).stdout
