@@ -28,6 +28,7 @@ stages:
       - pipeline/samplecity/demand.py
       - pipeline/samplecity/funnel.py
       - pipeline/samplecity/geometry.py
+      - pipeline/samplecity/hvfhv.py
       - pipeline/samplecity/lookup.py
       - pipeline/samplecity/month.py
       - pipeline/samplecity/paper.py
@@ -46,6 +47,7 @@ stages:
       - data.month
       - data.months
       - data.sample_rows
+      - data.sample_rows_fhvhv
       - data.urls
       - data.local
     outs:
@@ -64,6 +66,7 @@ stages:
       - common/contracts/__init__.py
       - common/contracts/demand_model.py
       - common/contracts/modelling_set.py
+      - common/contracts/waits.py
       - pipeline/__init__.py
       - pipeline/clean.py
       - pipeline/clean_fhvhv.py
@@ -71,6 +74,7 @@ stages:
       - pipeline/rules.py
       - pipeline/schema.py
       - pipeline/tlc.py
+      - pipeline/waits.py
       # one month's file, or the directory of one file per month of data.months
       - data/raw/trips.parquet
       - data/raw/taxi_zone_lookup.csv
@@ -89,6 +93,10 @@ stages:
           cache: false
           persist: true
       - results/clean/daily_counts.csv:
+          cache: false
+          persist: true
+      # the wait to pickup per zone with demand.arrival_time: request (common/contracts/waits.py)
+      - results/clean/waits.json:
           cache: false
           persist: true
 
@@ -218,6 +226,8 @@ stages:
       - common/contracts/__init__.py
       - common/contracts/demand_model.py
       - common/contracts/fits.py
+      - common/contracts/modelling_set.py
+      - common/contracts/waits.py
       - reports/__init__.py
       - reports/figures.py
       - reports/html.py
@@ -228,6 +238,7 @@ stages:
       - paper
       - results/clean/funnel.json
       - results/clean/daily_counts.csv
+      - results/clean/waits.json
       - results/zones/summary.json
       - results/zones/shapes.geojson
       - results/zones/distances.csv
