@@ -47,7 +47,11 @@ def resolve(specs: list[int | str], scenario, horizon_s: int | None = None) -> d
             from sim.fluid import fleet_bound
 
             bound = fleet_bound(scenario, horizon_s)
-        out[spec] = max(1, math.ceil(f * bound - 1e-9))  # 1e-9: 1.0x of a whole bound stays that bound
+        if f * bound < 1:  # rounding it up to one vehicle would run a fleet nobody asked for
+            raise UserError(f"eval.fleets: {spec!r} gives {f * bound:.3g} vehicles ({f:g} times the fluid bound of "
+                            f"{bound:.1f}); a relative fleet must give at least one vehicle (a factor of at least "
+                            f"{1 / bound:.3g}x here)")
+        out[spec] = math.ceil(f * bound - 1e-9)  # 1e-9: 1.0x of a whole bound stays that bound
     values = list(out.values())
     if len(set(values)) != len(values):
         raise UserError(f"eval.fleets: {list(specs)} give the same fleet twice ({values} vehicles)")

@@ -76,6 +76,12 @@ def _complete(df: pl.DataFrame, path, columns: list[str]) -> pl.DataFrame:
 
 
 def read() -> Fits:
+    """What the fits report reads; a set whose replacement was interrupted (the clean, zones or fit stage
+    killed between its renames) is refused in one line, not read half new and half old."""
+    from common.outputs import check_complete
+
+    for first in (paths.CLEAN_TRIPS, paths.ZONES_TABLE, paths.FIT_ZONES):  # each set's journal lies by its first
+        check_complete(first)
     return Fits(
         funnel=read_json(paths.FUNNEL),
         daily_counts=read_table(paths.DAILY_COUNTS, ("date",), try_parse_dates=True),

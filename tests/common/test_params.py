@@ -50,6 +50,12 @@ def test_repository_params_are_valid():
         ("data.http.backoff_s", float("nan"), "'data.http.backoff_s'.*finite number"),
         ("clean.distance_mi", [0.1, float("inf")], "'clean.distance_mi.*finite number"),
         ("seed", 2**63, "'seed'.*less than 9223372036854775808"),
+        # values that would crash late (a non-finite number) or ask for more than a machine holds
+        ("sim.patience_s", float("inf"), "'sim.patience_s'.*finite number"),
+        ("data.http.connect_timeout_s", float("inf"), "'data.http.connect_timeout_s'.*finite number"),
+        ("eval.fleets", [1_000_000_000], "'eval.fleets"),
+        ("sim.horizon_s", 1e11, "'sim.horizon_s'"),
+        ("seed", 1e23, "'seed'"),
         ("seed", -1, "'seed'.*greater than or equal to 0"),
     ],
 )

@@ -60,10 +60,11 @@ def test_a_cluster_that_cannot_be_joined_is_refused_in_one_line_and_at_once(addr
     monkeypatch.delenv("RAY_ADDRESS", raising=False)
     if env:
         monkeypatch.setenv("RAY_ADDRESS", env)
-    t0 = time.monotonic()
-    with pytest.raises(UserError, match=message):
-        fanout.run(square_plus, [1, 2], workers=2, address=address, shared=0)
-    assert time.monotonic() - t0 < fanout.CONNECT_TIMEOUT_S + 5
+    for workers in (2, 1):  # a cluster named is joined even with one worker (a stale RAY_ADDRESS used to hang it)
+        t0 = time.monotonic()
+        with pytest.raises(UserError, match=message):
+            fanout.run(square_plus, [1, 2], workers=workers, address=address, shared=0)
+        assert time.monotonic() - t0 < fanout.CONNECT_TIMEOUT_S + 5
 
 
 def test_the_workers_lines_reach_the_stage_whole_without_colour_codes_or_folding():

@@ -47,10 +47,23 @@ def test_params_take_relative_sizes_and_reject_malformed_ones(tmp_path):
     with pytest.raises(UserError, match="a relative fleet such as"):
         config.validate(raw)
     raw["sim"]["dispatch_ratio"] = 0.5
-    for bad in ("1.25", "x", "-1x", "1.2.3x", "0x", "0.0x"):
+    for bad in ("1.25", "x", "-1x", "1.2.3x", "0x", "0.0x", "1e-7x"):
         raw["eval"]["fleets"] = [bad]
         with pytest.raises(UserError, match="eval.fleets"):
             config.validate(raw)
+
+
+def test_a_relative_fleet_of_less_than_one_vehicle_is_refused_not_rounded_up_to_one():
+    from sim.fleets import resolve
+    from sim.fluid import fleet_bound
+    from tests.scenarios import paper_like_scenario
+
+    sc = paper_like_scenario()
+    bound = fleet_bound(sc, None)
+    tiny = f"{0.5 / bound:.10f}x"  # half a vehicle
+    with pytest.raises(UserError, match=rf"eval.fleets: '{tiny}' gives 0.5 vehicles .* at least one vehicle"):
+        resolve([tiny], sc)
+    assert resolve([f"{1.5 / bound:.10f}x"], sc) == {f"{1.5 / bound:.10f}x": 2}
 
 
 def test_a_relative_fleet_needs_its_own_dispatch_ratio_when_they_are_per_fleet():
