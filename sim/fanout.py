@@ -163,9 +163,9 @@ def fanout_task(fn: Callable, item: Any, shared: Any, workspace: str) -> Any:
     node, a folder of its session), where outputs written would be lost to the stage."""
     if os.getcwd() != workspace:
         if not os.path.isdir(workspace):
-            from common.errors import UserError
-
             import socket
+
+            from common.errors import UserError
 
             raise UserError(f"ray: the stage's workspace {workspace} is not on node {socket.gethostname()}: the "
                             "cluster's nodes must see it at the same path (a shared file system; see "

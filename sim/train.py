@@ -55,8 +55,8 @@ def check_jobs(jobs: list[Job]) -> None:
 def work_dir(job: Job, digest: str) -> Path:
     """Where a run of new settings trains until it has finished, keyed by the settings' digest, so that a
     killed run resumes there and the previous run's files stay whole: in the work area outside the stage's
-    outputs (:func:`common.contracts.training.work_stem`), or beside its folder for a job that names none."""
-    stem = Path(job.work) if job.work else Path(job.out).with_name(f".{Path(job.out).name}")
+    outputs (``job.work``, :func:`common.contracts.training.work_stem`)."""
+    stem = Path(job.work)
     return stem.with_name(f"{stem.name}.run-{digest}")
 
 
@@ -96,7 +96,8 @@ def train_one(job: Job, _shared=None) -> dict:
     init = load_init(Path(job.init), scenario)[1] if job.init else None
     settings, digest = run_settings(scenario, job.spec, job.config, job.seed, init)
     in_place = _trained_here(out, digest)
-    work = out if in_place else work_dir(job, digest)
+    fresh = work_dir(job, digest)
+    work = out if in_place else fresh
     work.mkdir(parents=True, exist_ok=True)
     contract.write_config(work / contract.CONFIG, settings)
     t0 = time.perf_counter()
@@ -109,7 +110,7 @@ def train_one(job: Job, _shared=None) -> dict:
 
     targets = ([job.live] if job.live else []) + ([] if in_place else [out])
     # The set's temporaries (the log grows in one for the whole run) lie in the work area too.
-    scratch = work_dir(job, digest).parent
+    scratch = fresh.parent
     with (atomic_outputs(*targets, scratch=scratch) if targets else contextlib.nullcontext([])) as temps:
         live = None
         if job.live:
@@ -124,8 +125,7 @@ def train_one(job: Job, _shared=None) -> dict:
         if not in_place:
             move_into(work, temps[-1])
     # Partial runs of this seed under settings since abandoned can never be swapped in now.
-    stem = work_dir(job, digest).name.rsplit(".run-", 1)[0]
-    for stale in scratch.glob(f"{stem}.run-*"):
+    for stale in scratch.glob(f"{Path(job.work).name}.run-*"):
         shutil.rmtree(stale, ignore_errors=True)
     summary["wall_s"] = time.perf_counter() - t0
     summary["job"] = {"fleet": job.fleet, "alpha": job.alpha, "seed": job.seed}

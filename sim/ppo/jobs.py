@@ -42,9 +42,9 @@ class Job:
     live: str | None  # its training log (the train stage's runs only)
     sim: SimParams  # the sim params: the validation's MaxWeight is built from them
     profile: str | None  # the ppo.profile its settings came from (None: the ppo values as written)
+    work: str  # where it trains when its settings are new, less .run-<digest> (contract.work_stem)
     init: str | None = None  # the policy.pt a warm start starts from
     model_dir: str = str(MODEL_DIR)
-    work: str | None = None  # where it trains when its settings are new, less .run-<digest> (contract.work_stem)
 
     @property
     def tag(self) -> str:
@@ -84,8 +84,8 @@ def train_jobs(params, model_dir: Path = MODEL_DIR, models: Path = contract.MODE
     sizes = fleet_sizes(list(fleets or params.eval.fleets), model_dir, params.sim.horizon_s, need_model)
     return [Job("train", m, spec, alpha, s, SCRATCH, config_for(ppo, m, device=device), spec_for(params, m, alpha),
                 str(contract.run_dir(models, m, s)), str(contract.run_dir(live, m, s)), params.sim,
-                params.ppo.profile, model_dir=str(model_dir),
-                work=str(contract.work_stem(models, contract.run_dir(models, m, s))))
+                params.ppo.profile, str(contract.work_stem(models, contract.run_dir(models, m, s))),
+                model_dir=str(model_dir))
             for spec, m in sizes.items() for s in training_seeds(params.seed, ppo.seeds)]
 
 
@@ -105,8 +105,8 @@ def sweep_jobs(params, model_dir: Path = MODEL_DIR, need_model: bool = True, dev
             init = str(contract.policy_path(m, s)) if kind == WARM else None
             out = contract.run_dir(sweep_contract.alpha_dir(a), m, s)
             jobs.append(Job("sweep", m, spec, a, s, kind, config_for(ppo, m, budget[kind], device=device),
-                            spec_for(params, m, a), str(out), None, params.sim, params.ppo.profile, init,
-                            str(model_dir), str(contract.work_stem(sweep_contract.MODELS, out))))
+                            spec_for(params, m, a), str(out), None, params.sim, params.ppo.profile,
+                            str(contract.work_stem(sweep_contract.MODELS, out)), init, str(model_dir)))
     jobs.sort(key=lambda j: -j.config.iterations)
     return jobs
 
