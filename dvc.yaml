@@ -362,6 +362,7 @@ stages:
       - common/contracts/__init__.py
       - common/contracts/demand_model.py
       - common/contracts/evaluation.py
+      - common/contracts/modelling_set.py
       - common/contracts/training.py
       - common/paper.py
       - sim/__init__.py

@@ -59,14 +59,17 @@ def load_params(args) -> EvaluateView:
 
 
 def model_settings(model: demand_model.DemandModel, scenario, horizon_s: int) -> dict:
-    """What the report says of the demand model and the fleet it needs (the fluid bound)."""
+    """What the report says of the demand model and the fleet it needs (the fluid bound); the service and
+    arrival clock of its trips where they are not the default's (:mod:`common.contracts.modelling_set`)."""
+    from common.contracts import modelling_set
     from sim.fluid import binned_summary, fluid_bounds
 
     info = model.info
     out = {"source": info.get("source"), "month": info.get("month"), "distance": info.get("distance"),
            "travel_time": info.get("travel_time"), "speed_mph": float(model.speed_mph),
            "expected_arrivals_per_10h": info.get("expected_arrivals_per_10h"),
-           "fluid_bound": fluid_bounds(scenario.lam, scenario.tt, scenario.dist).as_dict()}
+           "fluid_bound": fluid_bounds(scenario.lam, scenario.tt, scenario.dist).as_dict(),
+           **modelling_set.fields(modelling_set.of(info, "the demand model's model.json"))}
     if scenario.n_bins > 1:
         out["bins"] = [{"start": demand_model.clock(a), "end": demand_model.clock(b)} for a, b in scenario.bins]
         out["bins_fluid_bound"] = binned_summary(scenario, horizon_s)
@@ -79,6 +82,7 @@ def check_batch_memory(scenario, sp, episodes: int, workers: int) -> None:
     from common.machine import check_memory
     from sim.core import episode_bytes
 
+    # each policy run at once holds a batch, and the stage holds the drawn episodes it hands them
     need = (episodes + 1) * episode_bytes(scenario, sp.horizon_s, sp.rebalance_interval) * (max(1, workers) + 1)
     check_memory(need, f"eval.episodes = {episodes} test episodes of sim.horizon_s = {sp.horizon_s} s, "
                  f"{max(1, workers)} policy runs at once (ray.workers)",
@@ -98,7 +102,7 @@ def main(argv: list[str] | None = None) -> None:
     prm = load_params(args)
     ev, sp = prm.eval, prm.sim
     seeds = training_seeds(prm.seed, prm.ppo.resolved().seeds)
-    factories = policy_factories(list(ev.policies), PolicyConfig(sim=sp, models_dir=str(args.models_dir)), seeds)
+    factories = policy_factories(list(ev.policies), PolicyConfig(sim=sp, models_dir=str(args.models_dir), alpha=prm.alpha), seeds)
     model = demand_model.read(args.model_dir)
     scenario = Scenario.from_model(model, source=str(args.model_dir))
     scenario.check_horizon(sp.horizon_s)  # before any output is touched

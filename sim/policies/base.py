@@ -54,6 +54,7 @@ class PolicyConfig:
     sim: SimParams
     models_dir: str = "models"  # PPO: <models_dir>/ppo/fleet_<m>/seed_<s>/policy.pt
     seed: int | None = None  # the training seed of a learned policy
+    alpha: float | None = None  # the run's alpha: a learned policy trained at another is refused (None: not checked)
 
 
 @dataclass(frozen=True)

@@ -42,10 +42,11 @@ class PPO(Policy):
             raise UserError("PPO: which training seed's policy to load is not given (PolicyConfig.seed)")
         path = policy_path(config.models_dir, scenario.fleet, config.seed)
         self._load(path, scenario)
-        self._check_trained_for(path, scenario)
+        self._check_trained_for(path, scenario, config)
 
-    def _check_trained_for(self, path: Path, scenario) -> None:
-        """The evaluation's policy of a fleet must have been trained at that fleet, on this demand model."""
+    def _check_trained_for(self, path: Path, scenario, config: PolicyConfig) -> None:
+        """The evaluation's policy of a fleet must have been trained at that fleet, on this demand model, with
+        this run's encoding (what its observations and actions mean) and alpha."""
         from sim.ppo.checkpoint import scenario_digest
 
         if self.settings["fleet"] != scenario.fleet:
@@ -54,6 +55,14 @@ class PPO(Policy):
         if self.settings["scenario"] != scenario_digest(scenario):
             raise UserError(f"{path}: trained on another demand model or network than this evaluation's "
                             f"(retrain it: dvc repro train)")
+        sim, spec = config.sim, self.settings["spec"]
+        run = {"neighbors": sim.neighbors, "dispatch_ratio": sim.dispatch_ratio_for(scenario.fleet),
+               "obs_due_intervals": sim.obs_due_intervals, "rebalance_interval": sim.rebalance_interval}
+        if config.alpha is not None:
+            run["alpha"] = config.alpha
+        differ = [f"{k} {spec.get(k)!r} (this run: {v!r})" for k, v in run.items() if spec.get(k) != v]
+        if differ:
+            raise UserError(f"{path}: trained with {', '.join(differ)} (retrain it: dvc repro train)")
 
     @classmethod
     def load(cls, path: str | Path, scenario) -> PPO:

@@ -402,15 +402,15 @@ def test_the_hvfhv_sample_city_on_the_request_clock_runs_through_the_pipeline(tm
     root = make_workspace(tmp_path_factory.mktemp("hvfhv"), hvfhv)
     log = root.parent / "hvfhv_reads.log"
     dvc("repro", cwd=root, extra_env=audit_env(root, log))
-    # the data stages and the reports (training in the stage's own process, ray.workers 1, reads its scratch
-    # folder models/.training, which no stage declares: not this test's concern)
-    problems = [p for p in undeclared_reads(root, log) if not p.startswith(("['train']", "['sweep']"))]
+    problems = undeclared_reads(root, log)  # a training run's work area counts as its own (temp_prefixes)
     assert not problems, "\n".join(problems)
     manifest = json.loads((root / "data/raw/manifest.json").read_text())
     assert manifest["service"] == "fhvhv" and manifest["generator"]["edition"] == "fhvhv"
     model = json.loads((root / "data/model/model.json").read_text())
     assert (model["service"], model["arrival_time"], model["layouts"]) == ("fhvhv", "request", {"2019-12": "24-column"})
     assert json.loads((root / "results/clean/waits.json").read_text())["available"] is True
+    settings = json.loads((root / "results/evaluate/metrics.json").read_text())["settings"]["model"]
+    assert (settings["service"], settings["arrival_time"]) == ("fhvhv", "request")
     fits = (root / "reports/fits.html").read_text()
     assert "High Volume FHV" in fits and '<h2 id="waits">' in fits and "synthetic" in fits
     assert (root / "reports/results.html").stat().st_size > 10_000

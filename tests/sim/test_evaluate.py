@@ -193,3 +193,19 @@ def test_paper_episode_and_the_other_network(setup, result):
     assert list(other) == ["MaxWeight", "None"]
     assert other["MaxWeight"]["arrivals"] == met2["fleets"]["60"]["MaxWeight"]["arrivals"]  # the same passengers
     assert other["MaxWeight"]["avg_evmt_per_trip"] > met2["fleets"]["60"]["MaxWeight"]["avg_evmt_per_trip"]
+
+
+def test_the_evaluation_names_the_service_and_clock_of_a_model_that_is_not_the_default(tmp_path):
+    """metrics.json's model settings name the service and arrival clock of the trips (High Volume FHV on the
+    request clock), and a yellow model on the pickup clock (the paper's) adds nothing: its metrics stay as they were."""
+    from common.contracts import demand_model
+    from sim.evaluate import model_settings
+    from sim.scenario import Scenario, write_model_dir
+    from tests.scenarios import random_scenario
+
+    model = demand_model.read(write_model_dir(random_scenario(3, n=3), tmp_path / "model"))
+    sc = Scenario.from_model(model)
+    assert not {"service", "arrival_time", "layouts"} & set(model_settings(model, sc, 1000))
+    model.info.update(service="fhvhv", arrival_time="request", layouts={"2019-12": "24-column"})
+    got = model_settings(model, sc, 1000)
+    assert (got["service"], got["arrival_time"], got["layouts"]) == ("fhvhv", "request", {"2019-12": "24-column"})

@@ -231,14 +231,26 @@ def test_evaluation_refuses_a_policy_trained_at_another_fleet_or_on_another_mode
 
     trained = tmp_path / "ppo" / f"fleet_{scenario.fleet}" / "seed_0"
     train(scenario, SPEC, SMOKE, trained, seed=0, log=lambda m: None)
-    PPO(scenario, P.policy_config(models_dir=tmp_path, seed=0))  # its own fleet and model: loads
+    encoding = {"neighbors": SPEC.neighbors, "dispatch_ratio": SPEC.dispatch_ratio,
+                "obs_due_intervals": SPEC.obs_due_intervals, "rebalance_interval": SPEC.rebalance_interval}
+
+    def config(alpha=SPEC.alpha, **changes):
+        return dataclasses.replace(P.policy_config(models_dir=tmp_path, seed=0, **{**encoding, **changes}),
+                                   alpha=alpha)
+
+    PPO(scenario, config())  # its own fleet, model, encoding and alpha: loads
     other = scenario.with_fleet(scenario.fleet + 10)
     shutil.copytree(trained, tmp_path / "ppo" / f"fleet_{other.fleet}" / "seed_0")
     with pytest.raises(UserError, match=f"trained at fleet {scenario.fleet}, not {other.fleet}"):
-        PPO(other, P.policy_config(models_dir=tmp_path, seed=0))
+        PPO(other, config())
     changed = dataclasses.replace(scenario, lam=scenario.lam * 1.5)
     with pytest.raises(UserError, match="trained on another demand model"):
-        PPO(changed, P.policy_config(models_dir=tmp_path, seed=0))
+        PPO(changed, config())
+    with pytest.raises(UserError, match=r"trained with alpha 10\.0 \(this run: 100\.0\)"):
+        PPO(scenario, config(alpha=100.0))
+    with pytest.raises(UserError, match=r"trained with dispatch_ratio 0\.5 \(this run: 1\.0\), obs_due_intervals 2 "
+                                        r"\(this run: 3\) \(retrain it"):
+        PPO(scenario, config(dispatch_ratio=1.0, obs_due_intervals=3))
 
 
 def test_device_auto_is_the_cpu_without_a_gpu_and_cuda_without_one_is_an_error():
