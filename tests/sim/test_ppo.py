@@ -33,6 +33,9 @@ from tests.scenarios import random_scenario
 SPEC = EnvSpec(alpha=10.0, neighbors=2, dispatch_ratio=0.5, rebalance_interval=100, horizon_s=1000,
                obs_due_intervals=2, evmt_unit="miles", queue_weights="none")
 SMOKE = dataclasses.replace(config_for(P.view(TrainView, {"ppo.profile": "smoke"}).ppo, 40, device="cpu"), iterations=3)
+#: The sim params of SPEC's encoding: an evaluation of its policies must run with them (sim.policies.ppo).
+ENCODING = {"neighbors": SPEC.neighbors, "dispatch_ratio": SPEC.dispatch_ratio,
+            "obs_due_intervals": SPEC.obs_due_intervals, "rebalance_interval": SPEC.rebalance_interval}
 
 
 def train(scenario, spec, config, out, seed, **kw):
@@ -101,7 +104,7 @@ def test_smoke_training_writes_loadable_policy(tmp_path, scenario):
     fleet_dir = tmp_path / "models" / "ppo" / f"fleet_{scenario.fleet}" / "seed_0"
     fleet_dir.mkdir(parents=True)
     (fleet_dir / "policy.pt").write_bytes((tmp_path / "policy.pt").read_bytes())
-    policy = make_policy("PPO", scenario, P.policy_config(models_dir=str(tmp_path / "models"), seed=0))
+    policy = make_policy("PPO", scenario, P.policy_config(models_dir=str(tmp_path / "models"), seed=0, **ENCODING))
     assert isinstance(policy, PPO) and isinstance(policy, Policy)
     from sim.runner import run_episodes
     from sim.arrivals import episode_seed_sequence, sample_episode
@@ -231,11 +234,8 @@ def test_evaluation_refuses_a_policy_trained_at_another_fleet_or_on_another_mode
 
     trained = tmp_path / "ppo" / f"fleet_{scenario.fleet}" / "seed_0"
     train(scenario, SPEC, SMOKE, trained, seed=0, log=lambda m: None)
-    encoding = {"neighbors": SPEC.neighbors, "dispatch_ratio": SPEC.dispatch_ratio,
-                "obs_due_intervals": SPEC.obs_due_intervals, "rebalance_interval": SPEC.rebalance_interval}
-
     def config(alpha=SPEC.alpha, **changes):
-        return dataclasses.replace(P.policy_config(models_dir=tmp_path, seed=0, **{**encoding, **changes}),
+        return dataclasses.replace(P.policy_config(models_dir=tmp_path, seed=0, **{**ENCODING, **changes}),
                                    alpha=alpha)
 
     PPO(scenario, config())  # its own fleet, model, encoding and alpha: loads
