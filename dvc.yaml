@@ -268,6 +268,7 @@ stages:
       - common/params.py
       - common/paths.py
       - common/contracts/__init__.py
+      - common/contracts/curves.py
       - common/contracts/demand_model.py
       - common/contracts/sweep.py
       - common/contracts/training.py
@@ -436,6 +437,7 @@ stages:
       - common/params.py
       - common/paths.py
       - common/contracts/__init__.py
+      - common/contracts/curves.py
       - common/contracts/demand_model.py
       - common/contracts/evaluation.py
       - common/contracts/sweep.py
@@ -600,8 +602,8 @@ plots:
       template: seeds_log
       x: elapsed_s
       y:
-        reports/curves/validation.tsv: val_avg_wait_min
-      title: The same against the training's wall time
+        logs/train/validation_by_wall_time.tsv: val_avg_wait_min
+      title: The same against the training's wall time (this machine's runs)
       x_label: training wall time (s)
       y_label: average wait (min)
   - validation EVMT:

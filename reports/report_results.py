@@ -77,33 +77,25 @@ def training_figure(runs: dict[int, dict], fleet: int) -> str:
 
 
 def validation_figure(runs: dict[int, dict], baseline: dict | None, fleet: int) -> str | None:
-    """Each seed's greedy policy on the validation episodes at every checkpoint, against the iterations
-    and against the training's wall time, beside MaxWeight's level on the same episodes."""
+    """Each seed's greedy policy on the validation episodes at every checkpoint, against the iterations,
+    beside MaxWeight's level on the same episodes (against wall time: ``dvc plots``,
+    :data:`common.contracts.curves.CLOCK_TABLE`)."""
     if not any("val_avg_wait_min" in c for c in runs.values()):
         return None
-    fig, axes = new_figure(figsize=(8, 4.6), ncols=2, nrows=2, squeeze=False)
-    for row, along in enumerate(("iteration", "wall time (s)")):
-        for ax, key, base_key, label in ((axes[row][0], "val_avg_wait_min", "avg_wait_min", "average wait (min)"),
-                                         (axes[row][1], "val_evmt_miles", "evmt_miles", "EVMT per episode (mi)")):
-            for k, (seed, curves) in enumerate(runs.items()):
-                if key not in curves:
-                    continue
+    fig, axes = new_figure(figsize=(8, 2.6), ncols=2)
+    for ax, key, base_key, label in ((axes[0], "val_avg_wait_min", "avg_wait_min", "average wait (min)"),
+                                     (axes[1], "val_evmt_miles", "evmt_miles", "EVMT per episode (mi)")):
+        for k, (seed, curves) in enumerate(runs.items()):
+            if key in curves:
                 steps, y = curves[key]
-                if row == 0:
-                    x = steps + 1
-                elif "elapsed_s" in curves:
-                    clock = dict(zip(*curves["elapsed_s"]))
-                    x = np.array([clock.get(s, np.nan) for s in steps])
-                else:
-                    continue
-                ax.plot(x, y, marker="o", ms=2.0, lw=1, color=COLORS["PPO"],
+                ax.plot(steps + 1, y, marker="o", ms=2.0, lw=1, color=COLORS["PPO"],
                         ls=SEED_STYLES[k % len(SEED_STYLES)], label=f"PPO seed {seed} (greedy)")
-            if baseline and base_key in baseline:
-                ax.axhline(baseline[base_key], color=COLORS["MaxWeight"], lw=1, ls="--", label="MaxWeight")
-            ax.set_xlabel(along)
-            ax.set_title(f"validation: {label}", fontsize=8)
-        axes[row][0].set_yscale("log")
-    axes[0][0].legend(frameon=False, fontsize=7)
+        if baseline and base_key in baseline:
+            ax.axhline(baseline[base_key], color=COLORS["MaxWeight"], lw=1, ls="--", label="MaxWeight")
+        ax.set_xlabel("iteration")
+        ax.set_title(f"validation: {label}", fontsize=8)
+    axes[0].set_yscale("log")
+    axes[0].legend(frameon=False, fontsize=7)
     fig.suptitle(f"fleet {fleet}: validation episodes (seeds apart from the test seeds)", fontsize=8)
     fig.tight_layout()
     return svg_text(fig)
@@ -508,14 +500,14 @@ def build_context() -> dict:
                                    None),
         })
     trade = tradeoff_figure(sweep, paper_rows(sweep_fleet or 1000))
-    sweep_train_s, sweep_starts = None, []
+    sweep_decisions, sweep_starts = None, []
     if sweep:
         st = sweep["settings"]
         trained = [a for a in st["alphas"] if st.get("start", {}).get(f"{a:g}", "scratch") != "main"]
         done = [training.read_summary(training.run_files(sweep_contract.alpha_dir(a), sweep_fleet, s).summary)
                 for a in trained for s in st.get("training_seeds", [])]
         if done and all(done):
-            sweep_train_s = sum(d["state"]["elapsed_s"] for d in done)
+            sweep_decisions = sum(d["state"]["decisions"] for d in done)
         sweep_starts = [{"start": kind, "alphas": ", ".join(f"{a:g}" for a in st["alphas"] if st["start"][f"{a:g}"] == kind)}
                         for kind in ("warm", "main", "scratch") if kind in st.get("start", {}).values()]
     return {
@@ -527,7 +519,7 @@ def build_context() -> dict:
         "fleets": fleets,
         "tradeoff": inline_svg(trade) if trade else None,
         "sweep": sweep,
-        "sweep_train_s": sweep_train_s,
+        "sweep_decisions": sweep_decisions,
         "sweep_starts": sweep_starts,
         "bounds": bounds,
         "fleet_bound": fleet_bound,

@@ -3,7 +3,8 @@
 The jobs are :func:`sim.ppo.jobs.train_jobs`'s (``python -m config --resolved`` lists them): for
 every fleet of ``eval.fleets`` and seed ``seed``, ``seed + 1``, ... (``ppo.seeds`` of them), one
 policy at the top-level ``alpha`` into ``models/ppo/fleet_<m>/seed_<s>/`` with its training log in
-``dvclive/train/fleet_<m>/seed_<s>/`` (:mod:`common.contracts.training`). The algorithm is
+``dvclive/train/fleet_<m>/seed_<s>/`` (:mod:`common.contracts.training`), and the table of the validation
+curves against wall time that ``dvc plots`` draws (:data:`common.contracts.curves.CLOCK_TABLE`). The algorithm is
 :mod:`sim.ppo.algorithm`. The jobs are Ray tasks, ``ray.workers`` at a time (:mod:`sim.fanout`);
 a killed run, or a task whose worker died, resumes from its last checkpoint.
 """
@@ -106,7 +107,8 @@ def train_one(job: Job, _shared=None) -> dict:
     def run(live) -> dict:
         return train(scenario, job.spec, job.config, work, job.seed, baseline_policy=baseline,
                      init=Path(job.init) if job.init else None, live=live,
-                     log=lambda m: print(f"{job.tag}: {m}", file=sys.stderr, flush=True))
+                     log=lambda m: print(f"{job.tag}: {m}", file=sys.stderr, flush=True),
+                     clock=contract.clock_file(job.work, digest))
 
     targets = ([job.live] if job.live else []) + ([] if in_place else [out])
     # The set's temporaries (the log grows in one for the whole run) lie in the work area too.
@@ -124,9 +126,12 @@ def train_one(job: Job, _shared=None) -> dict:
             live.end()
         if not in_place:
             move_into(work, temps[-1])
-    # Partial runs of this seed under settings since abandoned can never be swapped in now.
+    # Partial runs of this seed under settings since abandoned can never be swapped in now, nor their clocks read.
     for stale in scratch.glob(f"{Path(job.work).name}.run-*"):
         shutil.rmtree(stale, ignore_errors=True)
+    for stale in scratch.glob(f"{Path(job.work).name}.clock-*"):
+        if stale != contract.clock_file(job.work, digest):
+            stale.unlink(missing_ok=True)
     summary["wall_s"] = time.perf_counter() - t0
     summary["job"] = {"fleet": job.fleet, "alpha": job.alpha, "seed": job.seed}
     return summary
@@ -167,14 +172,58 @@ def run_jobs(jobs: list[Job], ray_params) -> list[dict]:
 
 def report(summaries: list[dict]) -> None:
     for s in summaries:
-        st = s["state"]
-        beat = ("never beat MaxWeight on validation" if st["first_beat_s"] is None else
-                f"first beat MaxWeight on validation after {st['first_beat_s']:.0f} s "
-                f"(iteration {st['first_beat_iteration']})")
+        st, clock = s["state"], s["clock"]
+        took = "" if clock["elapsed_s"] is None else \
+            f" in {clock['elapsed_s']:.0f} s ({st['decisions'] / max(clock['elapsed_s'], 1e-9):.0f} decisions/s)"
+        beat = "never beat MaxWeight on validation" if st["first_beat_iteration"] is None else \
+            f"first beat MaxWeight on validation at iteration {st['first_beat_iteration']}" + \
+            ("" if clock["first_beat_s"] is None else f", after {clock['first_beat_s']:.0f} s of training")
         print(f"fleet {s['job']['fleet']}, seed {s['job']['seed']}: {st['iteration']} iterations, "
-              f"{st['decisions']:,} decisions in {st['elapsed_s']:.0f} s "
-              f"({st['decisions'] / max(st['elapsed_s'], 1e-9):.0f} decisions/s); kept iteration "
-              f"{st['best_iteration']}; {beat}", file=sys.stderr)
+              f"{st['decisions']:,} decisions{took}; kept iteration {st['best_iteration']}; {beat}", file=sys.stderr)
+
+
+def write_clock_table(jobs: list[Job], path: Path) -> None:
+    """The validation curves of ``jobs`` against their training's wall time, for ``dvc plots``
+    (:data:`common.contracts.curves.CLOCK_TABLE`), from each run's log and clock record. A log, not an
+    output: it differs run to run, so DVC does not track it and git ignores it."""
+    from common.contracts import curves
+    from sim.ppo.checkpoint import settings_digest
+
+    runs: dict[int, dict[int, dict]] = {}
+    baselines: dict[int, dict | None] = {}
+    for job in jobs:
+        files = contract.RunFiles(Path(job.out))
+        if not job.live or not files.config.is_file():
+            continue
+        clock = contract.read_clock(contract.clock_file(job.work, settings_digest(contract.read_config(files.config))))
+        run_curves = contract.read_curves(Path(job.live))
+        steps = run_curves.get("val_avg_wait_min", ([], []))[0]
+        known = [(s, contract.elapsed(clock, s + 1)) for s in steps]
+        run_curves["elapsed_s"] = ([s for s, t in known if t is not None], [t for _, t in known if t is not None])
+        runs.setdefault(job.fleet, {})[job.seed] = run_curves
+        summary = contract.read_summary(files.summary)
+        baselines[job.fleet] = summary["baseline"] if summary else None
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(curves.clock_table(runs, baselines))
+
+
+def prune(jobs: list[Job], roots: list[Path]) -> list[Path]:
+    """Remove the runs under ``roots`` (the policies' and the logs' folders) that are none of ``jobs``: the
+    stage's outputs are then its jobs' runs only, whatever ran before (fewer seeds, other fleets), as
+    they are in a fresh clone. Called once every job has finished; returns what it removed."""
+    import shutil
+
+    keep = {Path(p) for j in jobs for p in (j.out, j.live) if p}
+    gone = []
+    for root in roots:
+        for run in sorted(Path(root).glob("fleet_*/seed_*")):
+            if run not in keep:
+                shutil.rmtree(run)
+                gone.append(run)
+        for fleet in sorted(Path(root).glob("fleet_*")):
+            if fleet.is_dir() and not any(fleet.iterdir()):
+                fleet.rmdir()
+    return gone
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -192,6 +241,12 @@ def main(argv: list[str] | None = None) -> None:
     params = load(TrainView, args.params)
     jobs = train_jobs(params, args.model_dir, args.out, args.live_dir, fleets=args.fleets, alpha=args.alpha)
     report(run_jobs(jobs, params.ray))
+    for run in prune(jobs, [args.out, args.live_dir]):
+        print(f"removed {run}: no run of this stage's settings (ppo.seeds, eval.fleets)", file=sys.stderr)
+    if args.out == contract.MODELS:
+        from common.contracts.curves import CLOCK_TABLE
+
+        write_clock_table(jobs, CLOCK_TABLE)
 
 
 if __name__ == "__main__":

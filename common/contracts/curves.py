@@ -13,9 +13,15 @@ both x axes).
 iteration): ``fleet``, ``series``, ``iteration``, ``<curve>`` (a file per curve, because DVC's page
 embeds every column of a file in every chart drawn from it).
 
-``iteration`` counts from 1 (DVCLive's step + 1); ``elapsed_s`` is the run's training wall time at that
-iteration. Numbers have 6 significant digits (enough to draw; the runs' own logs keep every digit), and
-the same inputs give the same bytes; a value a run did not log is empty.
+``iteration`` counts from 1 (DVCLive's step + 1). Numbers have 6 significant digits (enough to draw; the
+runs' own logs keep every digit), and the same inputs give the same bytes; a value a run did not log is
+empty.
+
+:data:`CLOCK_TABLE`: the validation rows again, with ``elapsed_s``, the run's training wall time at that
+iteration (:data:`CLOCK`), for the chart against wall time. Written by the train stage after its runs
+(:func:`sim.train.write_clock_table`) from the runs' clock records, outside DVC and git: wall times
+differ run to run, and everything DVC tracks reproduces byte for byte. A checkpoint whose run's clock
+this machine has not recorded (a policy pulled, not trained here) has no row.
 """
 
 from __future__ import annotations
@@ -26,7 +32,9 @@ from pathlib import Path
 
 OUT = Path("reports/curves")
 VALIDATION_FILE = "validation.tsv"
-VALIDATION = ("fleet", "series", "iteration", "elapsed_s", "val_avg_wait_min", "val_evmt_miles")
+VALIDATION = ("fleet", "series", "iteration", "val_avg_wait_min", "val_evmt_miles")
+CLOCK = ("fleet", "series", "iteration", "elapsed_s", "val_avg_wait_min", "val_evmt_miles")
+CLOCK_TABLE = Path("logs/train/validation_by_wall_time.tsv")
 TRAINING = ("episode_reward", "avg_wait_min", "policy_loss", "value_loss", "approx_kl")
 #: The MaxWeight level's columns in a training summary's ``baseline``, by the validation column.
 BASELINE_KEYS = {"val_avg_wait_min": "avg_wait_min", "val_evmt_miles": "evmt_miles"}
@@ -49,38 +57,52 @@ def _table(columns: tuple[str, ...], rows: list[dict]) -> str:
     return buf.getvalue()
 
 
+def _validation_rows(runs: dict[int, dict[int, dict]], baselines: dict[int, dict | None], clocked: bool) -> list[dict]:
+    """One row per (fleet, seed, checkpoint), then each fleet's MaxWeight level at its first and last
+    checkpoint; ``clocked``: only the checkpoints with a wall time (``elapsed_s`` curve), which x then is."""
+    rows: list[dict] = []
+    for fleet, seeds in runs.items():
+        xs = []
+        for seed, curves in seeds.items():
+            clock = dict(zip(*curves.get("elapsed_s", ([], []))))
+            val_steps = curves.get("val_avg_wait_min", ([], []))[0]
+            for k, step in enumerate(val_steps):
+                if clocked and step not in clock:
+                    continue
+                row = {"fleet": fleet, "series": f"seed {seed}", "iteration": step + 1, "elapsed_s": clock.get(step)}
+                for col in BASELINE_KEYS:
+                    if col in curves and k < len(curves[col][1]) and curves[col][0][k] == step:
+                        row[col] = curves[col][1][k]
+                rows.append(row)
+                xs.append((row["iteration"], row["elapsed_s"]))
+        base = baselines.get(fleet)
+        if base and xs:
+            level = {col: base.get(key) for col, key in BASELINE_KEYS.items()}
+            for x in (min(xs, key=lambda t: t[clocked] or 0), max(xs, key=lambda t: t[clocked] or 0)):
+                rows.append({"fleet": fleet, "series": "MaxWeight", "iteration": x[0], "elapsed_s": x[1], **level})
+    return rows
+
+
 def tables(runs: dict[int, dict[int, dict]], baselines: dict[int, dict | None]) -> dict[str, str]:
     """{file name: text} of every table of ``runs`` (fleet -> seed -> {curve: (steps, values)}, as
     :func:`common.contracts.training.read_curves` gives them) and each fleet's MaxWeight level on the
     validation episodes (``baselines``: fleet -> a summary's ``baseline``, or None)."""
-    val_rows: list[dict] = []
     train_rows: dict[str, list[dict]] = {c: [] for c in TRAINING}
     for fleet, seeds in runs.items():
-        checkpoints, clocks = [], []
         for seed, curves in seeds.items():
-            clock = dict(zip(*curves.get("elapsed_s", ([], []))))
-            series = f"seed {seed}"
-            val_steps = curves.get("val_avg_wait_min", ([], []))[0]
-            for k, step in enumerate(val_steps):
-                row = {"fleet": fleet, "series": series, "iteration": step + 1, "elapsed_s": clock.get(step)}
-                for col in BASELINE_KEYS:
-                    if col in curves and k < len(curves[col][1]) and curves[col][0][k] == step:
-                        row[col] = curves[col][1][k]
-                val_rows.append(row)
-            checkpoints += [s + 1 for s in val_steps]
-            clocks += [clock[s] for s in val_steps if s in clock]
             for c in TRAINING:
                 for step, v in zip(*curves.get(c, ([], []))):
-                    train_rows[c].append({"fleet": fleet, "series": series, "iteration": step + 1, c: v})
-        base = baselines.get(fleet)
-        if base and checkpoints:
-            level = {col: base.get(key) for col, key in BASELINE_KEYS.items()}
-            for it, clock in ((min(checkpoints), min(clocks, default=None)), (max(checkpoints), max(clocks, default=None))):
-                val_rows.append({"fleet": fleet, "series": "MaxWeight", "iteration": it, "elapsed_s": clock, **level})
-    out = {VALIDATION_FILE: _table(VALIDATION, val_rows)}
+                    train_rows[c].append({"fleet": fleet, "series": f"seed {seed}", "iteration": step + 1, c: v})
+    out = {VALIDATION_FILE: _table(VALIDATION, _validation_rows(runs, baselines, clocked=False))}
     for c in TRAINING:
         out[training_file(c)] = _table(("fleet", "series", "iteration", c), train_rows[c])
     return out
+
+
+def clock_table(runs: dict[int, dict[int, dict]], baselines: dict[int, dict | None]) -> str:
+    """The text of :data:`CLOCK_TABLE`: ``runs`` as for :func:`tables`, each with its ``elapsed_s`` curve
+    (step -> the run's wall seconds at that step)."""
+    return _table(CLOCK, _validation_rows(runs, baselines, clocked=True))
 
 
 def write(folder: Path, tables_: dict[str, str]) -> None:

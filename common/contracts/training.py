@@ -24,6 +24,13 @@ run's output set lie beside it.
 ``dvclive/train/fleet_<m>/seed_<s>/``: DVCLive's log of the train stage's runs, one TSV per curve
 under ``plots/metrics`` (:data:`CURVES`, step = iteration - 1), ``metrics.json`` (the last row) and
 ``params.yaml`` (the run's settings).
+
+Every file above reproduces byte for byte from the same inputs, so that ``dvc repro`` of the committed
+baseline leaves ``git status`` clean. How long the iterations took on this machine is therefore kept
+apart, in the work area: ``.../seed_<s>.clock-<digest>.tsv`` beside the work folder (:func:`clock_file`),
+one row per iteration (:data:`CLOCK_COLUMNS`), appended as the run goes and cut back to its checkpoint
+when it resumes. Written by the training loop (:class:`Clock`); read by it when it resumes and by
+``sim.train`` for the table that ``dvc plots`` draws against wall time (:mod:`common.contracts.curves`).
 """
 
 from __future__ import annotations
@@ -44,12 +51,12 @@ POLICY, CHECKPOINT, CONFIG, SUMMARY = "policy.pt", "checkpoint.pt", "config.json
 #: What ``config.json`` records (``init``: a warm start's policy; ``bins``, ``obs_dim``: with time bins).
 SETTINGS_KEYS = ("config", "spec", "seed", "fleet", "zones", "scenario")
 #: ``summary.json``'s ``state``: the run's counters.
-STATE_KEYS = ("iteration", "elapsed_s", "best_cost", "best_iteration", "first_beat_s", "first_beat_iteration",
-              "decisions")
+STATE_KEYS = ("iteration", "best_cost", "best_iteration", "first_beat_iteration", "decisions")
 #: The logged curves: per iteration, and (``val_*``) at each checkpoint.
 CURVES = ("policy_loss", "value_loss", "entropy", "approx_kl", "clipfrac", "episode_reward", "avg_wait_min",
-          "evmt_miles", "rebalance_trips", "decisions_per_s", "elapsed_s", "val_avg_wait_min", "val_evmt_miles",
-          "val_cost", "val_beats_maxweight")
+          "evmt_miles", "rebalance_trips", "val_avg_wait_min", "val_evmt_miles", "val_cost", "val_beats_maxweight")
+#: The wall-clock record's columns: the iteration (from 1), its seconds, and decisions per second in it.
+CLOCK_COLUMNS = ("iteration", "wall_s", "decisions_per_s")
 
 
 def run_dir(root: str | Path, fleet: int, seed: int) -> Path:
@@ -154,3 +161,74 @@ def read_curves(live_dir: Path) -> dict[str, tuple[list[int], list[float]]]:
             raise UserError(f"{tsv}: a value that is not a finite number")
         curves[tsv.stem] = (steps, values)
     return curves
+
+
+# ---------------------------------------------------------------- the clock
+def clock_file(work: str | Path, digest: str) -> Path:
+    """The wall-clock record of the run of settings ``digest`` whose work stem is ``work`` (a job's
+    ``work``: :func:`work_stem`)."""
+    stem = Path(work)
+    return stem.with_name(f"{stem.name}.clock-{digest}.tsv")
+
+
+def read_clock(path: Path) -> dict[int, tuple[float, float | None]]:
+    """{iteration: (its wall seconds, decisions per second)} of a clock record; {} where there is none. A
+    malformed record raises UserError naming the file and the line."""
+    if not Path(path).is_file():
+        return {}
+    rows: dict[int, tuple[float, float | None]] = {}
+    with open(path, newline="") as f:
+        reader = csv.DictReader(f, delimiter="\t")
+        if tuple(reader.fieldnames or ()) != CLOCK_COLUMNS:
+            raise UserError(f"{path}: expected the columns {', '.join(CLOCK_COLUMNS)} (a training run's clock)")
+        for k, row in enumerate(reader, start=2):
+            try:
+                it, wall = int(row["iteration"]), float(row["wall_s"])
+                rate = float(row["decisions_per_s"]) if row["decisions_per_s"] else None
+            except (TypeError, ValueError):
+                raise UserError(f"{path}: line {k}: expected an iteration, its seconds and its decisions per "
+                                "second") from None
+            if it < 1 or not math.isfinite(wall) or wall < 0:
+                raise UserError(f"{path}: line {k}: expected an iteration from 1 and a finite time")
+            rows[it] = (wall, rate)
+    return rows
+
+
+def elapsed(clock: dict[int, tuple], iteration: int | None) -> float | None:
+    """The wall seconds of iterations 1 to ``iteration``; None where the record lacks one of them."""
+    if iteration is None or any(i not in clock for i in range(1, iteration + 1)):
+        return None
+    return sum(clock[i][0] for i in range(1, iteration + 1))
+
+
+class Clock:
+    """A run's wall-clock record as it trains: the rows of the iterations up to ``iteration`` (where the
+    run starts, or resumes) are kept, later ones (redone now) dropped; a row is added per iteration."""
+
+    def __init__(self, path: Path, iteration: int, log=print):
+        self.path = Path(path)
+        try:
+            self.rows = {i: r for i, r in read_clock(self.path).items() if i <= iteration}
+        except UserError as exc:  # a log, not an input of any output: the run goes on, its clock from here
+            log(f"{exc}; starting the clock afresh")
+            self.rows = {}
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with open(self.path, "w", newline="") as f:
+            f.write("\t".join(CLOCK_COLUMNS) + "\n")
+            for i in sorted(self.rows):
+                f.write(self._line(i, *self.rows[i]))
+
+    @staticmethod
+    def _line(iteration: int, wall_s: float, rate: float | None) -> str:
+        return f"{iteration}\t{wall_s!r}\t{'' if rate is None else repr(rate)}\n"
+
+    def add(self, iteration: int, wall_s: float, decisions: int) -> float | None:
+        """Record an iteration; its decisions per second."""
+        rate = decisions / wall_s if wall_s > 0 else None
+        self.rows[iteration] = (wall_s, rate)
+        with open(self.path, "a") as f:
+            f.write(self._line(iteration, wall_s, rate))
+        return rate
+
+    def elapsed(self, iteration: int | None) -> float | None:
+        return elapsed(self.rows, iteration)

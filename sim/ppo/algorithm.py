@@ -133,19 +133,31 @@ def _scale_rewards(rew, gamma, ret, out, stats):
 @dataclass
 class State:
     """A run's counters and its logged history (every iteration's row), saved with each checkpoint so
-    that a resumed run, or one rerun after it finished, rewrites its whole training log."""
+    that a resumed run, or one rerun after it finished, rewrites its whole training log. No wall time:
+    the checkpoint reproduces byte for byte (the clock is :class:`common.contracts.training.Clock`)."""
 
     iteration: int = 0
-    elapsed_s: float = 0.0
     best_cost: float | None = None
     best_iteration: int | None = None
-    first_beat_s: float | None = None
     first_beat_iteration: int | None = None
     decisions: int = 0
     history: list[dict] = field(default_factory=list)
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
+
+    @classmethod
+    def from_json(cls, text: str) -> State:
+        """The state a checkpoint saved; the wall times that checkpoints written before the clock was kept
+        apart carry are dropped, so that those runs still resume."""
+        saved = json.loads(text)
+        known = {f.name for f in dataclasses.fields(cls)}
+        state = cls(**{k: v for k, v in saved.items() if k in known})
+        state.history = [{k: v for k, v in row.items() if k not in LEGACY_CLOCK} for row in state.history]
+        return state
+
+
+LEGACY_CLOCK = ("elapsed_s", "decisions_per_s")  # the wall times the history rows held before
 
 
 def _log_row(live, row: dict) -> None:
@@ -186,6 +198,7 @@ class Run:
         self.val_arrivals = validation.arrivals(scenario, spec, config.validation_episodes, config.validation_seed)
         self.baseline = validation.score(scenario, baseline_policy, self.val_arrivals, spec)
         self.state = State()
+        self.wall_s = 0.0  # the last iteration's wall seconds (kept out of the state: it differs run to run)
         if init_blob is not None:
             self._start_from(init, init_blob)
 
@@ -222,7 +235,7 @@ class Run:
             self.obs_rms.load(ckpt["obs_rms"])
         if self.ret_rms is not None:
             self.ret_rms.load(ckpt["ret_rms"])
-        self.state = State(**json.loads(ckpt["state"]))
+        self.state = State.from_json(ckpt["state"])
         log(f"resuming from {path} at iteration {self.state.iteration}")
 
     def validate(self) -> dict:
@@ -321,17 +334,14 @@ class Run:
         batch, ep_info = self.rollout()
         adv, returns = self.advantages(batch)
         row = self.update(batch, adv, returns)
-        wall = time.perf_counter() - t0
+        self.wall_s = time.perf_counter() - t0
         self.state.iteration += 1
-        self.state.elapsed_s += wall
         self.state.decisions += self.T * self.B
         row.update({
             "episode_reward": float(np.mean(ep_info["r"])),
             "avg_wait_min": float(np.mean(ep_info["avg_wait_min"])),
             "evmt_miles": float(np.mean(ep_info["evmt_miles"])),
             "rebalance_trips": float(np.mean(ep_info["rebalance_trips"])),
-            "decisions_per_s": self.T * self.B / wall,
-            "elapsed_s": self.state.elapsed_s,
         })
         self.state.history.append(row)  # before the checkpoint saves it (with the validation added)
         return row
@@ -347,8 +357,8 @@ class Run:
         beats = validation.beats(val, self.baseline)
         row.update({"val_avg_wait_min": val["avg_wait_min"], "val_evmt_miles": val["evmt_miles"],
                     "val_cost": val["cost"], "val_beats_maxweight": float(beats)})
-        if beats and st.first_beat_s is None:
-            st.first_beat_s, st.first_beat_iteration = st.elapsed_s, st.iteration
+        if beats and st.first_beat_iteration is None:
+            st.first_beat_iteration = st.iteration
         if st.best_cost is None or val["cost"] < st.best_cost:
             st.best_cost, st.best_iteration = val["cost"], st.iteration
             checkpoint.save(files.policy, checkpoint.policy_blob(self.digest, self.settings, self.agent, self.obs_rms,
@@ -358,16 +368,17 @@ class Run:
 
 def train(
     scenario, spec: EnvSpec, config: PPOConfig, out_dir: Path, seed: int, *, baseline_policy,
-    init: Path | None = None, live=None, log=print, stop_after: int | None = None,
+    init: Path | None = None, live=None, log=print, stop_after: int | None = None, clock: Path | None = None,
 ) -> dict:
     """Train one policy into ``out_dir`` (:mod:`common.contracts.training`); resume from its
     ``checkpoint.pt`` when its settings match.
 
     ``baseline_policy``: what validation compares against (MaxWeight). ``init``: a trained
     ``policy.pt`` to start from (module docstring). Writes ``policy.pt``, ``checkpoint.pt`` and, when
-    the run is complete, ``summary.json`` (with wall times: the one output that differs between
-    identical runs). ``stop_after`` ends the call after that many iterations (tests use it to
-    simulate a kill). Returns the summary.
+    the run is complete, ``summary.json``, all the same bytes for the same inputs; each iteration's wall
+    time goes to ``clock`` (:class:`common.contracts.training.Clock`), where given. ``stop_after`` ends
+    the call after that many iterations (tests use it to simulate a kill). Returns the summary, with
+    ``clock``: the run's training seconds and those until it first beat MaxWeight (None where unknown).
     """
     torch.set_num_threads(1)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -377,17 +388,21 @@ def train(
     if live is not None:
         for row in run.state.history:  # iterations after the checkpoint are redone, and logged then
             _log_row(live, row)
+    timer = contract.Clock(clock, run.state.iteration, log) if clock is not None else None
     ran = 0
     if run.state.iteration < config.iterations:
         log(f"[{scenario.fleet}] iteration {run.state.iteration + 1}: compiling the rollout, or loading it from "
             "numba's cache (about a minute in a fresh clone, seconds after)")
     while run.state.iteration < config.iterations and (stop_after is None or ran < stop_after):
         row = run.iterate()
+        rate = run.T * run.B / run.wall_s if run.wall_s > 0 else float("nan")
+        if timer is not None:
+            timer.add(run.state.iteration, run.wall_s, run.T * run.B)
         if run.checkpoint_due():
             run.keep_if_best(row, files)
         if live is not None:
             _log_row(live, row)
-        log(progress_line(scenario.fleet, run.state.iteration, config.iterations, row, run.baseline))
+        log(progress_line(scenario.fleet, run.state.iteration, config.iterations, row, run.baseline, rate))
         ran += 1
     finished = run.state.iteration >= config.iterations
     state = run.state.as_dict()
@@ -395,12 +410,14 @@ def train(
                "finished": finished}
     if finished:
         contract.write_summary(files.summary, state, run.baseline, run.digest, True)
+    summary["clock"] = {"elapsed_s": timer.elapsed(run.state.iteration) if timer else None,
+                        "first_beat_s": timer.elapsed(run.state.first_beat_iteration) if timer else None}
     return summary
 
 
-def progress_line(fleet: int, iteration: int, iterations: int, row: dict, baseline: dict) -> str:
+def progress_line(fleet: int, iteration: int, iterations: int, row: dict, baseline: dict, rate: float) -> str:
     line = (f"[{fleet}] it {iteration:>4}/{iterations} reward {row['episode_reward']:11.1f} wait "
-            f"{row['avg_wait_min']:7.3f} min EVMT {row['evmt_miles']:8.1f} mi  {row['decisions_per_s']:6.0f} dec/s")
+            f"{row['avg_wait_min']:7.3f} min EVMT {row['evmt_miles']:8.1f} mi  {rate:6.0f} dec/s")
     if "val_cost" in row:
         line += (f"  val wait {row['val_avg_wait_min']:.3f} EVMT {row['val_evmt_miles']:.0f}"
                  f" (MaxWeight {baseline['avg_wait_min']:.3f}, {baseline['evmt_miles']:.0f})")

@@ -302,6 +302,27 @@ def test_an_edit_of_one_layer_leaves_the_other_layers_stages_up_to_date(full):
     assert changed() == set()
 
 
+def test_training_again_from_scratch_leaves_git_and_dvc_clean(full):
+    """The committed baseline reproduces: with the trained policies and their logs gone (a fresh clone has
+    neither DVC's cache nor the policies), ``dvc repro`` trains them again and ``git status`` shows no
+    tracked file changed, ``dvc status`` nothing to do; the wall times went to the clock, outside both."""
+    git = ["git", "-c", "user.name=test", "-c", "user.email=test@example.org"]
+    run(git + ["add", "-A"], cwd=full)
+    run(git + ["commit", "-qm", "baseline"], cwd=full)
+    shutil.rmtree(full / "models")
+    shutil.rmtree(full / "dvclive" / "train")
+    out = dvc("repro", "--no-run-cache", cwd=full).stdout  # as in a fresh clone: no run of these settings to restore
+    ran = {line.split("'")[1] for line in out.splitlines() if line.startswith("Running stage")}
+    assert ran == {"train", "sweep"}, out  # what follows them is up to date: they wrote the same bytes
+    assert run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=full).stdout == ""
+    assert "up to date" in dvc("status", cwd=full).stdout
+    clocked = list(csv.DictReader(io.StringIO((full / "logs/train/validation_by_wall_time.tsv").read_text()),
+                                  delimiter="\t"))
+    seeds = [r for r in clocked if r["series"].startswith("seed")]
+    assert {(r["fleet"], r["series"]) for r in seeds} == {(f, s) for f in ("1000", "600") for s in ("seed 0", "seed 1")}
+    assert all(float(r["elapsed_s"]) > 0 for r in seeds)
+
+
 def test_alpha_experiment_reruns_only_what_depends_on_alpha(full):
     out = dvc("exp", "run", "-S", "alpha=100", cwd=full).stdout
     ran = {line.split("'")[1] for line in out.splitlines() if line.startswith("Running stage")}
