@@ -48,10 +48,10 @@ def cluster_address(address: str | None) -> str | None:
 
 
 def check_cluster(cluster: str, source: str) -> None:
-    """Refuse, in one line and within :data:`CONNECT_TIMEOUT_S`, a cluster this machine cannot join: an
+    """Refuse, in one line and within :data:`CONNECT_TIMEOUT_S` per probe, a cluster this machine cannot join: an
     address of another form than ``auto``, ``host:port`` or ``ray://host:port``; ``ray://`` without Ray's
-    client installed; a head that does not answer on its port. ``source`` names where the address came
-    from (the param or the environment variable)."""
+    client installed; a head that does not answer on its port, or a port where something other than a gRPC
+    server answers. ``source`` names where the address came from (the param or the environment variable)."""
     import socket
 
     from common.errors import UserError
@@ -72,12 +72,40 @@ def check_cluster(cluster: str, source: str) -> None:
                             f"`pip install 'ray[client]=={ray.__version__}'`, or give the head's GCS address "
                             "(host:6379) from a node of the cluster") from None
     try:
-        with socket.create_connection((host.strip("[]"), int(port)), timeout=CONNECT_TIMEOUT_S):
-            pass
+        conn = socket.create_connection((host.strip("[]"), int(port)), timeout=CONNECT_TIMEOUT_S)
     except OSError as exc:
         raise UserError(f"{source} {cluster!r}: no Ray cluster answers there ({exc.strerror or exc}, "
                         f"{CONNECT_TIMEOUT_S} s allowed); check that its head runs (`ray status` on it) and that "
                         f"port {port} is open from here, or unset it to run on a local Ray") from None
+    with conn:
+        # Ray's GCS (and its client server) speak gRPC; a port where something else listens makes ray.init
+        # retry for many minutes, deaf to SIGTERM while it waits inside Ray's C++ client. Under TLS
+        # (RAY_USE_TLS) the first bytes are a TLS handshake, which this probe cannot tell from anything else.
+        if os.environ.get("RAY_USE_TLS", "0").lower() not in ("1", "true") and not _speaks_http2(conn):
+            raise UserError(f"{source} {cluster!r}: something answers there but not Ray (no gRPC reply within "
+                            f"{CONNECT_TIMEOUT_S} s); check that the address is the head's GCS port (6379 unless "
+                            "`ray start --head --port` chose another; `ray status` on the head prints it) or, "
+                            "with ray://, its client server's (10001), or unset it to run on a local Ray")
+
+
+#: HTTP/2's client connection preface and an empty SETTINGS frame (RFC 9113, 3.4 and 6.5).
+_H2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + bytes([0, 0, 0, 4, 0, 0, 0, 0, 0])
+
+
+def _speaks_http2(conn) -> bool:
+    """Whether the peer on ``conn`` answers as an HTTP/2 server, as every gRPC server does: its first frame is
+    a SETTINGS frame (type 4 in the fifth byte of the 9-byte header, RFC 9113, 3.4)."""
+    try:
+        conn.sendall(_H2_PREFACE)
+        head = b""
+        while len(head) < 9:
+            chunk = conn.recv(9 - len(head))
+            if not chunk:
+                return False
+            head += chunk
+    except OSError:  # the timeout of the connection included
+        return False
+    return head[3] == 4
 
 
 def uses_ray(n_items: int, workers: int, address: str | None = None) -> bool:

@@ -3,6 +3,7 @@ training task whose worker is killed is retried and ends with the weights of an 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -65,6 +66,45 @@ def test_a_cluster_that_cannot_be_joined_is_refused_in_one_line_and_at_once(addr
         with pytest.raises(UserError, match=message):
             fanout.run(square_plus, [1, 2], workers=workers, address=address, shared=0)
         assert time.monotonic() - t0 < fanout.CONNECT_TIMEOUT_S + 5
+
+
+@pytest.mark.parametrize("reply", [b"", b"HTTP/1.0 200 OK\r\n\r\nnot ray\n"], ids=["silent", "http"])
+def test_a_port_that_answers_but_is_not_ray_is_refused_in_one_line_within_30_s(reply):
+    """Ray's own join retried such a port for minutes (past 200 s, its C++ client deaf to SIGTERM meanwhile)."""
+    import socket
+    import threading
+
+    server = socket.create_server(("127.0.0.1", 0))
+    port = server.getsockname()[1]
+    held = []
+
+    def serve():
+        with contextlib.suppress(OSError):
+            while True:
+                conn, _ = server.accept()
+                held.append(conn)  # open, never closed: a server that answers and then says nothing
+                with contextlib.suppress(OSError):
+                    conn.sendall(reply)
+
+    threading.Thread(target=serve, daemon=True).start()
+    code = ("from common.errors import run_main; from sim import fanout; from tests.fanout_tasks import square_plus\n"
+            f"run_main(lambda: fanout.run(square_plus, [1, 2], workers=2, address='127.0.0.1:{port}', shared=0),"
+            " lock=False)\n")
+    env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
+    t0 = time.monotonic()
+    try:
+        proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True, text=True,
+                              timeout=30, check=False)
+    finally:
+        server.close()
+        for conn in held:
+            conn.close()
+    assert time.monotonic() - t0 < 30
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    errors = [line for line in proc.stderr.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1, proc.stderr[-2000:]
+    assert f"ray.address '127.0.0.1:{port}': something answers there but not Ray" in errors[0]
+    assert "GCS port" in errors[0] and "ray status" in errors[0]
 
 
 def test_the_workers_lines_reach_the_stage_whole_without_colour_codes_or_folding():
