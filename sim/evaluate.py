@@ -102,7 +102,8 @@ def main(argv: list[str] | None = None) -> None:
     prm = load_params(args)
     ev, sp = prm.eval, prm.sim
     seeds = training_seeds(prm.seed, prm.ppo.resolved().seeds)
-    factories = policy_factories(list(ev.policies), PolicyConfig(sim=sp, models_dir=str(args.models_dir), alpha=prm.alpha), seeds)
+    config = PolicyConfig(sim=sp, models_dir=str(args.models_dir), alpha=prm.alpha)
+    factories = policy_factories(list(ev.policies), config, seeds)
     model = demand_model.read(args.model_dir)
     scenario = Scenario.from_model(model, source=str(args.model_dir))
     scenario.check_horizon(sp.horizon_s)  # before any output is touched
@@ -155,7 +156,8 @@ def main(argv: list[str] | None = None) -> None:
     if replay is not None:
         from sim.replay import rankings
 
-        met["replay"] = {**replay, "rankings": {f: rankings(met["fleets"][f], fm) for f, fm in replay["fleets"].items()}}
+        met["replay"] = {**replay,
+                         "rankings": {f: rankings(met["fleets"][f], fm) for f, fm in replay["fleets"].items()}}
     patience = sp.patience_s is not None
     tables = {f: paper.table(int(f), prm.alpha) for f in met["fleets"]}
     with atomic_outputs(*contract.paths(args.out)) as tmp:

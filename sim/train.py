@@ -41,15 +41,18 @@ def _setup(job: Job):
     return scenario
 
 
-def check_jobs(jobs: list[Job]) -> None:
-    """Everything the runs need, checked before any output is touched: model, k, writable folders."""
+def check_jobs(jobs: list[Job]) -> list:
+    """Everything the runs need, checked before any output is touched: model, k, writable folders; the
+    jobs' scenarios, for the memory check."""
     from common.outputs import prepare_outputs
 
+    scenarios = []
     for job in jobs:
-        _setup(job)
+        scenarios.append(_setup(job))
         prepare_outputs(job.out)
         if job.live:
             prepare_outputs(job.live)
+    return scenarios
 
 
 def work_dir(job: Job, digest: str) -> Path:
@@ -132,14 +135,15 @@ def train_one(job: Job, _shared=None) -> dict:
     return summary
 
 
-def check_batch_memory(jobs: list[Job], workers: int) -> None:
+def check_batch_memory(jobs: list[Job], scenarios: list, workers: int) -> None:
     """Refuse, in one line, training runs that ``workers`` at once could not hold: each keeps an iteration's
-    ``ppo.episodes_per_iteration`` episodes and its validation's in memory, with their recorded decisions."""
+    ``ppo.episodes_per_iteration`` episodes and its validation's in memory, with their recorded decisions.
+    ``scenarios``: the jobs' own, from :func:`check_jobs` (loading a model again costs seconds)."""
     from common.machine import check_memory
     from sim.core import episode_bytes
 
-    def need(job: Job) -> int:
-        scenario, spec, cfg = _setup(job), job.spec, job.config
+    def need(job: Job, scenario) -> int:
+        spec, cfg = job.spec, job.config
         decisions = -(-spec.horizon_s // spec.rebalance_interval)
         # per episode of the rollout: the observations (float32) and actions (int64) of each decision
         recorded = decisions * (scenario.n * (3 + spec.obs_due_intervals) * 4 + scenario.n * 8)
@@ -149,18 +153,19 @@ def check_batch_memory(jobs: list[Job], workers: int) -> None:
     if not jobs:
         return
     at_once = min(max(1, workers), len(jobs))
-    biggest = max(jobs, key=lambda j: j.config.episodes_per_iteration + j.config.validation_episodes)
-    check_memory(need(biggest) * at_once, f"ppo.episodes_per_iteration = {biggest.config.episodes_per_iteration} "
-                 f"episodes of sim.horizon_s = {biggest.spec.horizon_s} s per iteration, {at_once} training runs "
-                 "at once (ray.workers)", "lower ppo.episodes_per_iteration, ray.workers or sim.horizon_s")
+    biggest, scenario = max(zip(jobs, scenarios),
+                            key=lambda js: js[0].config.episodes_per_iteration + js[0].config.validation_episodes)
+    check_memory(need(biggest, scenario) * at_once,
+                 f"ppo.episodes_per_iteration = {biggest.config.episodes_per_iteration} episodes of sim.horizon_s = "
+                 f"{biggest.spec.horizon_s} s per iteration, {at_once} training runs at once (ray.workers)",
+                 "lower ppo.episodes_per_iteration, ray.workers or sim.horizon_s")
 
 
 def run_jobs(jobs: list[Job], ray_params) -> list[dict]:
     """Check every job, then train them as Ray tasks (``ray_params``: the ``ray`` section)."""
     from sim import fanout
 
-    check_jobs(jobs)
-    check_batch_memory(jobs, ray_params.workers)
+    check_batch_memory(jobs, check_jobs(jobs), ray_params.workers)
     return fanout.run(train_one, jobs, workers=ray_params.workers, address=ray_params.address,
                       label=f"training runs ({len(jobs)})")
 

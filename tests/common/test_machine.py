@@ -49,7 +49,24 @@ def test_the_stages_refuse_batches_the_machine_cannot_hold_before_any_work(tmp_p
         check_batch_memory(sc, P.sim(), 10_000, 2)
     model = write_model_dir(sc, tmp_path / "model")
     jobs = train_jobs(P.view(TrainView), model_dir=model)
-    check_training(jobs, 2)  # the default run's training
+    check_training(jobs, [sc] * len(jobs), 2)  # the default run's training
     big = train_jobs(P.view(TrainView, {"ppo.episodes_per_iteration": 2000}), model_dir=model)
     with pytest.raises(UserError, match=r"ppo\.episodes_per_iteration = 2000 .* 2 training runs at once"):
-        check_training(big, 2)
+        check_training(big, [sc] * len(big), 2)
+
+
+def test_the_training_checks_load_each_jobs_scenario_once(tmp_path, monkeypatch):
+    """The memory check reused the largest job's scenario by loading its model again (seconds on a large one)."""
+    from sim import fanout, train
+    from sim.ppo.jobs import train_jobs
+    from sim.scenario import write_model_dir
+    from sim.schema import TrainView
+    from tests import params as P
+
+    model = write_model_dir(paper_like_scenario(), tmp_path / "model")
+    jobs = train_jobs(P.view(TrainView), model, tmp_path / "ppo", tmp_path / "live", device="cpu")
+    real, loaded = train._setup, []
+    monkeypatch.setattr(train, "_setup", lambda job: loaded.append(job) or real(job))
+    monkeypatch.setattr(fanout, "run", lambda *args, **kwargs: [])  # the checks only, no training
+    train.run_jobs(jobs, P.view(TrainView).ray)
+    assert len(jobs) > 1 and loaded == jobs
