@@ -13,6 +13,9 @@ directory, an exclusive ``flock``) while the stage runs: when ``dvc`` is
 killed, the stage it started runs on as an orphan, and a second run in the
 same workspace must not write the same outputs at the same time. The lock is
 released by the kernel when its holder exits, however it exits.
+
+SIGTERM unwinds a stage as Ctrl-C does (:class:`Terminated`), so that its cleanup runs, and ends it with
+one line and exit status 143.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import os
+import signal
 import sys
 import time
 from collections.abc import Callable, Iterator
@@ -30,6 +34,24 @@ LOCK_FILE = Path(".stage.lock")
 
 class UserError(Exception):
     """Bad input or parameters, explained for the user."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the stage's main thread (:func:`run_main`). Python's default for SIGTERM ends the
+    process on the spot, so no ``finally`` ran: temporaries stayed behind and a local Ray was left to reap
+    itself. As an exception it unwinds like Ctrl-C: :func:`common.outputs.atomic_outputs` removes its
+    temporaries and keeps the previous outputs, Ray is shut down, and a training run's checkpoint stays for
+    the rerun to resume from. A KeyboardInterrupt because that is what Ray's driver lets through while it
+    waits for tasks (it raises a KeyboardInterrupt of its own in place of any such), hence the flag."""
+
+
+_terminated = False
+
+
+def _raise_terminated(signum, frame) -> None:
+    global _terminated
+    _terminated = True
+    raise Terminated
 
 
 @contextlib.contextmanager
@@ -68,11 +90,23 @@ def _asks_for_help(argv: list[str]) -> bool:
 
 def run_main(main: Callable[[], object], lock: bool = True) -> None:
     """Run a stage's ``main`` under the stage lock (a command that writes nothing: ``lock=False``; a
-    command asked for its ``--help`` takes no lock either); map :class:`UserError` to exit status 2."""
+    command asked for its ``--help`` takes no lock either); map :class:`UserError` to exit status 2, and
+    SIGTERM (:class:`Terminated`) to one line and status 143."""
     lock = lock and not _asks_for_help(sys.argv[1:])
+    signal.signal(signal.SIGTERM, _raise_terminated)
     try:
-        with stage_lock(_stage_name()) if lock else contextlib.nullcontext():
-            main()
+        try:
+            with stage_lock(_stage_name()) if lock else contextlib.nullcontext():
+                main()
+        except BaseException:
+            # Whatever the unwinding raised: a library interrupted mid-way may turn the interrupt into an
+            # error of its own (numba's compiler, caching a kernel, raises a RuntimeError).
+            if _terminated:
+                print(f"error: {_stage_name()}: stopped by SIGTERM before it finished; rerun it (outputs are "
+                      "replaced only as a whole set, and a training run resumes from its last checkpoint)",
+                      file=sys.stderr)
+                sys.exit(128 + signal.SIGTERM)
+            raise
     except UserError as exc:
         print(f"error: {exc}", file=sys.stderr)
         sys.exit(2)

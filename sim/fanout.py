@@ -154,6 +154,20 @@ def _init(workers: int, address: str | None) -> None:
     cluster = cluster_address(address)
     if cluster is not None:
         check_cluster(cluster, "ray.address" if address else "RAY_ADDRESS")
+    import signal
+    import threading
+
+    own = signal.getsignal(signal.SIGTERM) if threading.current_thread() is threading.main_thread() else None
+    try:
+        _join(workers, address, cluster, ray)
+    finally:
+        # Ray's driver takes SIGTERM over with a C handler that dumps its stack and aborts the stage (nothing
+        # unwinds); the stage's own handler (common.errors.run_main) raises instead, and Ray is shut down.
+        if callable(own):
+            signal.signal(signal.SIGTERM, own)
+
+
+def _join(workers: int, address: str | None, cluster: str | None, ray) -> None:
     if cluster is None:
         # address="local": a Ray of its own, even where another runs on this machine (ray.init() would join
         # the one a `ray start` or another session left, and refuse num_cpus there)

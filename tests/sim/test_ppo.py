@@ -158,10 +158,13 @@ def test_a_resumed_run_rewrites_its_whole_log_from_the_checkpoint(tmp_path, scen
 
 
 @pytest.mark.slow
-def test_train_stage_resumes_after_sigkill_and_keeps_the_previous_run_until_it_finishes(tmp_path, scenario):
-    """A finished run of other settings is in place; ``python -m sim.train`` with new settings is killed with
-    SIGKILL after its first checkpoint. The previous run's files are untouched, the rerun resumes from the new
-    run's own checkpoint, and the folder then holds the new run, as if uninterrupted."""
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM], ids=["SIGKILL", "SIGTERM"])
+def test_train_stage_resumes_after_a_kill_and_keeps_the_previous_run_until_it_finishes(tmp_path, scenario, sig):
+    """A finished run of other settings is in place; ``python -m sim.train`` with new settings is killed
+    after its first checkpoint. The previous run's files are untouched, the rerun resumes from the new
+    run's own checkpoint, and the folder then holds the new run, as if uninterrupted. SIGTERM used to end the
+    stage as abruptly as SIGKILL (no message, its temporaries left; under Ray an abort with a C stack dump):
+    now it ends at once with one line and exit status 143, its temporaries removed."""
     import hashlib
 
     model = write_model_dir(scenario, tmp_path / "model")
@@ -199,8 +202,15 @@ def test_train_stage_resumes_after_sigkill_and_keeps_the_previous_run_until_it_f
         time.sleep(0.05)
     assert found, "no checkpoint of the new run before the deadline"
     time.sleep(0.3)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
+    proc.send_signal(sig)
+    t0 = time.monotonic()
+    _, stderr = proc.communicate(timeout=30)
+    if sig == signal.SIGTERM:
+        assert time.monotonic() - t0 < 30 and proc.returncode == 143, (proc.returncode, stderr[-2000:])
+        assert "Traceback" not in stderr, stderr[-2000:]
+        errors = [line for line in stderr.splitlines() if line.startswith("error:")]
+        assert len(errors) == 1 and "sim.train: stopped by SIGTERM" in errors[0], stderr[-2000:]
+        assert not list(work.glob(".*.tmp*")), "the stopped run's temporaries were left behind"
     done_before = json.loads(load_checkpoint(found[0])["state"])["iteration"]
     assert done_before < 40, "training finished before it could be killed"
     assert digests(tmp_path / "killed", tmp_path / "live_killed") == before, \
