@@ -17,6 +17,7 @@ import math
 import re
 
 from common.errors import UserError
+from sim.schema import FLEET_CAP_REASON, MAX_FLEET
 
 RELATIVE = re.compile(r"^(?P<factor>\d+(?:\.\d+)?)x$")
 
@@ -52,6 +53,9 @@ def resolve(specs: list[int | str], scenario, horizon_s: int | None = None) -> d
                             f"{bound:.1f}); a relative fleet must give at least one vehicle (a factor of at least "
                             f"{1 / bound:.3g}x here)")
         out[spec] = math.ceil(f * bound - 1e-9)  # 1e-9: 1.0x of a whole bound stays that bound
+        if out[spec] > MAX_FLEET:
+            raise UserError(f"eval.fleets: {spec!r} gives {out[spec]:,} vehicles ({f:g} times the fluid bound of "
+                            f"{bound:.1f}); {FLEET_CAP_REASON}")
     values = list(out.values())
     if len(set(values)) != len(values):
         raise UserError(f"eval.fleets: {list(specs)} give the same fleet twice ({values} vehicles)")

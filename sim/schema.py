@@ -18,6 +18,12 @@ from common.params import NonNegFloat, PosFloat, PosInt, Section, Seed, StagePar
 
 Ratio = Annotated[float, Field(gt=0, le=1)]
 RELATIVE_FLEET = r"^\d+(\.\d+)?x$"
+#: The most vehicles a fleet may have, far above any network's need (sim/fleets.py holds relative sizes to it).
+MAX_FLEET = 1_000_000
+#: Why: a decision's work and memory grow with the fleet, not only with the network.
+FLEET_CAP_REASON = (f"at most {MAX_FLEET:,} vehicles: a decision may move every idle vehicle one at a time "
+                    "(BackPressure keeps a row for each), so its time and memory grow with the fleet; the paper's "
+                    "20 zones need about 530")
 
 
 def _positive_factor(spec: str) -> str:
@@ -26,8 +32,14 @@ def _positive_factor(spec: str) -> str:
     return spec
 
 
+def _fleet_cap(vehicles: int) -> int:
+    if vehicles > MAX_FLEET:
+        raise ValueError(FLEET_CAP_REASON)
+    return vehicles
+
+
 # A fleet size: vehicles, or "<f>x", f > 0 times the fluid bound of the demand model (sim/fleets.py).
-Fleet = Annotated[int, Field(ge=1, le=1_000_000)] | \
+Fleet = Annotated[int, Field(ge=1), AfterValidator(_fleet_cap)] | \
     Annotated[str, Field(pattern=RELATIVE_FLEET), AfterValidator(_positive_factor)]
 # sim.neighbors' capped form, "min(K, n-1)" (sim.scenario.Scenario.neighbor_count reads it).
 NEIGHBORS_CAPPED = r"^min\(\s*[1-9]\d*\s*,\s*n\s*-\s*1\s*\)$"
@@ -50,9 +62,22 @@ def vehicle_keys(v: object) -> object:
     return out
 
 
+#: The longest episode: a year of one-second steps.
+MAX_HORIZON_S = 366 * 86_400
+
+
+def _horizon_cap(seconds: int) -> int:
+    if seconds > MAX_HORIZON_S:
+        raise ValueError(f"at most {MAX_HORIZON_S} s (366 days): the simulator counts steps, arrival times and "
+                         "deadlines in 32-bit seconds, and draws every passenger of an episode before it runs, so "
+                         "its memory grows with the horizon (the stages check that against the machine's below "
+                         "this cap)")
+    return seconds
+
+
 # ---------------------------------------------------------------------------- sim
 class SimParams(Section):
-    horizon_s: Annotated[int, Field(gt=0, le=366 * 86_400)]  # T, steps (seconds) per episode
+    horizon_s: Annotated[int, Field(gt=0), AfterValidator(_horizon_cap)]  # T, steps (seconds) per episode
     rebalance_interval: PosInt  # Delta, seconds between decisions
     # k of Neighbor(i), nearest by travel time: a number; "all", every other zone (k = n - 1); or
     # "min(K, n-1)", K capped at the network's size.

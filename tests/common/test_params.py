@@ -53,8 +53,11 @@ def test_repository_params_are_valid():
         # values that would crash late (a non-finite number) or ask for more than a machine holds
         ("sim.patience_s", float("inf"), "'sim.patience_s'.*finite number"),
         ("data.http.connect_timeout_s", float("inf"), "'data.http.connect_timeout_s'.*finite number"),
-        ("eval.fleets", [1_000_000_000], "'eval.fleets"),
+        ("eval.fleets", [1_000_000_000], r"'eval.fleets.0': at most 1,000,000 vehicles: a decision may move every "
+                                         r"idle vehicle one at a time .* grow with the fleet"),
         ("sim.horizon_s", 1e11, "'sim.horizon_s'"),
+        ("sim.horizon_s", 10**11, r"'sim.horizon_s': at most 31622400 s \(366 days\): the simulator counts steps, "
+                                  r"arrival times and deadlines in 32-bit seconds.*memory grows with the horizon"),
         ("seed", 1e23, "'seed'"),
         ("seed", -1, "'seed'.*greater than or equal to 0"),
     ],

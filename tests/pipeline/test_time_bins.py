@@ -65,7 +65,8 @@ def test_the_shorthand_gives_hourly_bins():
     ("06:00..22:00/0m", "the step of 0 minutes must be at least 1"),
     ("06:00..22:00", "expected a list of \\[start, end\\] times or"),
     ("22:00..06:00/60m", "ends before it starts"),
-    ("00:00..24:00/1m", "1440 bins; at most 96 \\(a day in 15-minute bins\\)"),
+    ("00:00..24:00/1m", "1440 bins; at most 96 \\(a day in 15-minute bins\\): each bin is fitted and written as "
+                        "its own rate matrix, and finer bins leave too few pickups per zone to fit"),
 ])
 def test_bad_bins_are_one_line_errors_naming_the_key(value, message):
     for model in (config.Params, CleanView):  # the whole file's check, and the clean stage's view

@@ -27,6 +27,15 @@ def test_the_bound_of_a_hand_made_network_and_sizes_relative_to_it():
     assert fleets_mod.resolve([7, "1x", "1.25x", "3.0x"], TWO) == {7: 7, "1x": 2, "1.25x": 3, "3.0x": 6}
 
 
+def test_a_relative_fleet_beyond_the_cap_is_refused_saying_why():
+    """The cap on vehicles held for numbers only: "1000000x" resolved to two million vehicles unchecked."""
+    assert fleets_mod.resolve(["500000x"], TWO) == {"500000x": 1_000_000}
+    with pytest.raises(UserError, match=r"eval.fleets: '1000000x' gives 2,000,000 vehicles \(1e\+06 times the fluid "
+                                        r"bound of 2.0\); at most 1,000,000 vehicles: a decision may move every idle "
+                                        r"vehicle one at a time"):
+        fleets_mod.resolve(["1000000x"], TWO)
+
+
 def test_two_sizes_that_become_the_same_fleet_are_an_error():
     with pytest.raises(UserError, match=r"eval.fleets: .* the same fleet twice"):
         fleets_mod.resolve([3, "1.5x"], TWO)
