@@ -249,6 +249,23 @@ def _temporaries(targets: list[Path], scratch: Path | None) -> list[Path]:
     return [temp_sibling(t) for t in targets]
 
 
+def _being_written(temps: list[Path], targets: list[Path]) -> Path:
+    """The output whose temporary (or a file in it, for a folder) was written last: the one a write that
+    failed was filling, as a stage writes its outputs one after the other."""
+    newest, when = targets[0], -1
+    for tmp, target in zip(temps, targets):
+        files = [tmp] if not tmp.is_dir() else [p for p in tmp.rglob("*") if p.is_file()]
+        for f in files:
+            try:
+                t = f.stat().st_mtime_ns
+            except OSError:
+                continue
+            if t > when:  # ties (a coarse clock) go to the earlier output
+                newest = target if f == tmp else target / f.relative_to(tmp)
+                when = t
+    return newest
+
+
 @contextlib.contextmanager
 def atomic_outputs(*paths: str | Path, scratch: Path | None = None) -> Iterator[list[Path]]:
     """Yield temporary paths for ``paths``; move them all into place, as one unit, on success.
@@ -266,11 +283,13 @@ def atomic_outputs(*paths: str | Path, scratch: Path | None = None) -> Iterator[
     try:
         yield temps
     except BaseException as exc:
+        full = isinstance(exc, OSError) and exc.errno == errno.ENOSPC
+        writing = _being_written(temps, targets) if full else None
         for tmp in temps:
             _remove(tmp)
-        if isinstance(exc, OSError) and exc.errno == errno.ENOSPC:  # a write() names no file: say which
-            raise UserError(f"{targets[0].parent}: no space left on the device while writing "
-                            f"{', '.join(str(t) for t in targets)}; the previous outputs are kept (free some "
+        if full:  # a write() names no file: say which
+            raise UserError(f"{writing}: no space left on the device while writing it (one of "
+                            f"{', '.join(str(t) for t in targets)}); the previous outputs are kept (free some "
                             "space and rerun)") from None
         raise
     missing = [str(t) for t, tmp in zip(targets, temps) if not tmp.exists()]
@@ -287,7 +306,15 @@ def atomic_outputs(*paths: str | Path, scratch: Path | None = None) -> Iterator[
             _remove(tmp)
         raise
     if len(pairs) > 1:
-        _write_journal(journal, pairs)
+        try:
+            _write_journal(journal, pairs)
+        except OSError as exc:
+            for tmp in [*temps, temp_sibling(journal)]:
+                _remove(tmp)
+            if exc.errno != errno.ENOSPC:
+                raise
+            raise UserError(f"{journal}: no space left on the device while writing it (the journal of the "
+                            "replacement); the previous outputs are kept (free some space and rerun)") from None
     try:
         _replace_set(pairs)
     except UserError:  # the old set is back: nothing for a next run to complete

@@ -152,12 +152,53 @@ def test_a_full_disk_while_writing_names_the_outputs_and_keeps_the_old_ones(tmp_
 
     targets = [tmp_path / "a.json", tmp_path / "b.csv"]
     _write_set(targets, ["old a", "old b"])
-    with pytest.raises(UserError, match=r"no space left on the device while writing .*a\.json, .*b\.csv"):
+    with pytest.raises(UserError, match=r"a\.json: no space left on the device while writing it \(one of "
+                                        r".*a\.json, .*b\.csv\)"):
         with atomic_outputs(*targets) as (ta, tb):
             ta.write_text("new a")
             raise OSError(errno.ENOSPC, "No space left on device")  # what write() raises: no file name
     assert [t.read_text() for t in targets] == ["old a", "old b"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json", "b.csv"]
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A tmpfs of 32 pages at tmp_path/disk, where the machine lets this user mount one."""
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    if os.geteuid() != 0 or subprocess.run(["mount", "-t", "tmpfs", "-o", "size=128k", "tmpfs", str(disk)],
+                                           capture_output=True).returncode != 0:
+        pytest.skip("cannot mount a small tmpfs here (needs root)")
+    yield disk
+    subprocess.run(["umount", str(disk)], capture_output=True)
+
+
+def test_a_disk_that_fills_while_writing_names_the_file_being_written_and_keeps_the_old_set(small_disk):
+    """A real full disk: the second output's write fails. The message used to name every output alike."""
+    targets = [small_disk / "a.json", small_disk / "b.csv", small_disk / "c.txt"]
+    _write_set(targets, ["old a", "old b", "old c"])
+    with pytest.raises(UserError, match=r"/disk/b\.csv: no space left on the device while writing it") as ei:
+        with atomic_outputs(*targets) as (ta, tb, tc):
+            ta.write_text("new a")
+            tb.write_bytes(b"x" * 256 * 1024)  # twice the disk
+            tc.write_text("new c")
+    assert "\n" not in str(ei.value)
+    assert [t.read_text() for t in targets] == ["old a", "old b", "old c"]
+    assert sorted(p.name for p in small_disk.iterdir()) == ["a.json", "b.csv", "c.txt"]
+
+
+def test_a_disk_with_no_room_left_for_the_journal_names_it_and_keeps_the_old_set(small_disk):
+    """The outputs fit to the last byte and the journal does not: that write failed outside the stage's block,
+    with Errno 28, no file name, a traceback and the temporaries left behind."""
+    targets = [small_disk / "a.json", small_disk / "b.csv"]
+    _write_set(targets, ["old a", "old b"])
+    with pytest.raises(UserError, match=r"/disk/\.a\.journal: no space left on the device while writing it"):
+        with atomic_outputs(*targets) as (ta, tb):
+            ta.write_text("new a")
+            free = os.statvfs(small_disk)
+            tb.write_bytes(b"x" * (free.f_bavail * free.f_frsize))  # every byte that is left
+    assert [t.read_text() for t in targets] == ["old a", "old b"]
+    assert sorted(p.name for p in small_disk.iterdir()) == ["a.json", "b.csv"]
 
 
 def test_a_reader_refuses_a_set_whose_replacement_was_interrupted(tmp_path):
