@@ -26,3 +26,13 @@ def print_progress(item: int, shared) -> int:
         print(f"[1000] it {it + 1}/3 seed {item} wait 0.{item}{it} min", file=sys.stderr, flush=True)
         time.sleep(0.2)
     return item
+
+
+def mark_then_sleep(item: int, folder: str) -> int:
+    """Leave a file named after the item in ``folder`` once running, then outlast any test."""
+    import time
+    from pathlib import Path
+
+    (Path(folder) / str(item)).touch()
+    time.sleep(600)
+    return item

@@ -107,6 +107,29 @@ def test_a_port_that_answers_but_is_not_ray_is_refused_in_one_line_within_30_s(r
     assert "GCS port" in errors[0] and "ray status" in errors[0]
 
 
+def test_sigterm_while_ray_tasks_run_ends_the_stage_in_one_line_with_status_143(tmp_path):
+    """Ray's driver caught SIGTERM with a C handler that printed a stack and aborted (status -6)."""
+    code = ("import sys; from common.errors import run_main; from sim import fanout\n"
+            "from tests.fanout_tasks import mark_then_sleep\n"
+            "run_main(lambda: fanout.run(mark_then_sleep, [1, 2], workers=2, shared=sys.argv[1]), lock=False)\n")
+    env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"} | {"PYTHONPATH": str(REPO)}
+    proc = subprocess.Popen([sys.executable, "-c", code, str(tmp_path)], cwd=REPO, env=env, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while len(list(tmp_path.iterdir())) < 2 and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.1)
+        assert len(list(tmp_path.iterdir())) == 2, "the tasks never started"
+        proc.send_signal(signal.SIGTERM)
+        _, stderr = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 143 and "Traceback" not in stderr, (proc.returncode, stderr[-2000:])
+    errors = [line for line in stderr.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and "stopped by SIGTERM before it finished" in errors[0], stderr[-2000:]
+
+
 def test_the_workers_lines_reach_the_stage_whole_without_colour_codes_or_folding():
     """Ray folds lines that differ only in their numbers ("[repeated 3x across cluster]") and colours its
     prefixes; a stage's output to a file (dvc, CI) gets every worker's line as it was, and a progress bar."""
