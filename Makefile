@@ -19,8 +19,11 @@ $(STAMP): requirements.lock
 repro: setup
 	$(BIN)/dvc repro
 
+# The suite runs on every core, up to four (pytest-xdist), each test file on one of them: the end-to-end
+# files share one reproduced workspace among their tests. PYTEST_JOBS=0 runs it in this process.
+PYTEST_JOBS ?= auto
 test: setup
-	$(BIN)/python -m pytest $(PYTEST_ARGS)
+	$(BIN)/python -m pytest -n $(PYTEST_JOBS) --maxprocesses 4 --dist loadfile $(PYTEST_ARGS)
 
 bench: setup
 	$(BIN)/python benchmarks/bench_pipeline.py
