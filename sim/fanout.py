@@ -17,10 +17,12 @@ raised by ``fn`` itself (a UserError, a bug) is not retried: it is raised here a
 stage reports it as it would without Ray. ``shared`` is put into Ray's object store once and
 handed to every task (the evaluation's test episodes), instead of once per task.
 
-On a cluster the workers must see the workspace at the same path (a shared file system): each task
-runs in the stage's working directory (a node that does not see it refuses the task in one line), reads
-``data/model`` and writes ``models/`` there, and imports the project from the same checkout
-(:func:`cluster_runtime_env`); the nodes need the pinned dependencies installed.
+On a local Ray each task runs in the stage's working directory. On a cluster a node need not see the
+driver's files: a stage that names what its tasks read and write (:class:`Files`) ships the inputs with
+each task, which runs in a temporary folder of its own where they lie at their workspace paths, and
+returns its outputs as bytes to the driver, which writes them into the workspace (``Files.land``);
+nothing a task leaves on its node is needed. The nodes import the project from the same checkout path
+(:func:`cluster_runtime_env`) and need the pinned dependencies installed.
 """
 
 from __future__ import annotations
@@ -29,6 +31,8 @@ import contextlib
 import os
 import sys
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 #: Retries of a task whose worker died (Ray's own default for tasks is 3).
@@ -199,10 +203,62 @@ def cluster_runtime_env() -> dict:
     return {"env_vars": {k: os.environ[k] for k in TASK_ENV if k in os.environ} | {"PYTHONPATH": str(root)}}
 
 
-def fanout_task(fn: Callable, item: Any, shared: Any, workspace: str) -> Any:
-    """What a Ray worker runs (its process is titled ray::fanout_task while it does), in the stage's
-    workspace: the jobs' paths are relative to it, and a worker's own directory is Ray's (on a cluster's
-    node, a folder of its session), where outputs written would be lost to the stage."""
+@dataclass(frozen=True)
+class Files:
+    """What a stage's task reads and writes in the workspace, for a cluster whose nodes do not see it.
+
+    ``inputs(item)``: the files and folders the task reads, relative to the workspace (those absent are
+    skipped), shipped with it; ``outputs(item)``: those it writes (glob patterns allowed), returned as
+    bytes; ``land(item, files)``: writes them into the workspace, on the driver ({relative path: bytes})."""
+
+    inputs: Callable[[Any], list[str]]
+    outputs: Callable[[Any], list[str]] = lambda item: []
+    land: Callable[[Any, dict[str, bytes]], None] | None = None
+
+
+def pack(paths: list[str], root: Path) -> dict[str, bytes]:
+    """{path relative to ``root``: bytes} of every file at or under ``paths`` (relative to ``root``; glob
+    patterns expanded), sorted; an absolute path is refused: a node would read it from its own disk."""
+    from common.errors import UserError
+
+    out: dict[str, bytes] = {}
+    for rel in paths:
+        if os.path.isabs(rel):
+            raise UserError(f"ray: {rel}: a path outside the workspace; on a cluster a stage's files must be "
+                            "given relative to it (the nodes get them shipped at those paths)")
+        for hit in sorted(root.glob(rel)) if any(c in rel for c in "*?[") else [root / rel]:
+            for f in sorted(hit.rglob("*")) if hit.is_dir() else [hit] if hit.is_file() else []:
+                if f.is_file():
+                    out[f.relative_to(root).as_posix()] = f.read_bytes()
+    return out
+
+
+def unpack(files: dict[str, bytes], root: Path) -> None:
+    for rel, data in files.items():
+        target = root / rel
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_bytes(data)
+
+
+def fanout_task(fn: Callable, item: Any, shared: Any, workspace: str, shipped: dict | None = None,
+                outputs: list[str] | None = None) -> Any:
+    """What a Ray worker runs (its process is titled ray::fanout_task while it does).
+
+    Without ``shipped``, in the stage's workspace: the jobs' paths are relative to it, and a worker's own
+    directory is Ray's. With ``shipped`` (a cluster: :class:`Files`), in a temporary folder of its own
+    holding those files at their workspace paths; returns ``(result, {path: bytes} of outputs)``."""
+    if shipped is not None:
+        import tempfile
+
+        back = os.getcwd()
+        with tempfile.TemporaryDirectory(prefix="ridehail-task-") as tmp:
+            unpack(shipped, Path(tmp))
+            os.chdir(tmp)
+            try:
+                result = fn(item, shared)
+                return result, pack(outputs or [], Path(tmp))
+            finally:
+                os.chdir(back)
     if os.getcwd() != workspace:
         if not os.path.isdir(workspace):
             import socket
@@ -249,9 +305,10 @@ def _bar(label: str | None, total: int):
 
 
 def run(fn: Callable[[Any, Any], Any], items: Sequence[Any], *, workers: int = 1, address: str | None = None,
-        shared: Any = None, label: str | None = None) -> list[Any]:
+        shared: Any = None, label: str | None = None, files: Files | None = None) -> list[Any]:
     """``[fn(item, shared) for item in items]``, as Ray tasks when there is more than one at a time;
-    with ``label``, a progress bar of the finished items."""
+    with ``label``, a progress bar of the finished items. ``files``: what the tasks read and write, shipped
+    to and from them on a cluster (in this process and on a local Ray they use the workspace itself)."""
     items = list(items)
     if not uses_ray(len(items), workers, address):
         with _bar(label, len(items)) as bar:
@@ -268,7 +325,10 @@ def run(fn: Callable[[Any, Any], Any], items: Sequence[Any], *, workers: int = 1
     try:
         task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES, retry_exceptions=False)(fanout_task)
         ref = ray.put(shared)
-        futures = [task.remote(fn, item, ref, os.getcwd()) for item in items]
+        ship = files is not None and cluster_address(address) is not None
+        here = Path.cwd()
+        futures = [task.remote(fn, item, ref, os.getcwd(), pack(files.inputs(item), here) if ship else None,
+                               files.outputs(item) if ship else None) for item in items]
         try:
             pending = list(futures)
             with _bar(label, len(futures)) as bar:
@@ -276,7 +336,13 @@ def run(fn: Callable[[Any, Any], Any], items: Sequence[Any], *, workers: int = 1
                     done, pending = ray.wait(pending, num_returns=1)
                     ray.get(done)  # a task's error now, not after the others
                     bar.update(len(done))
-            return ray.get(futures)
+            results = ray.get(futures)
+            if not ship:
+                return results
+            for item, (_, written) in zip(items, results):
+                if files.land is not None:
+                    files.land(item, written)
+            return [result for result, _ in results]
         except ray.exceptions.RayTaskError as err:
             # fn raised: re-raise the original exception (a UserError prints as one line).
             cause = getattr(err, "cause", None)

@@ -45,7 +45,7 @@ def policy_file(alpha: float, main_alpha: float, warm_start: str, fleet: int, se
 
 def main() -> None:
     from sim import fanout
-    from sim.evaluation.running import EvalSpec, evaluate
+    from sim.evaluation.running import EvalSpec, Reads, evaluate
     from sim.evaluation.metrics import BASELINE, metrics
     from sim.policies import PolicyConfig
     from sim.policies.ppo import PPO
@@ -79,7 +79,9 @@ def main() -> None:
         factories: dict = {BASELINE: lambda sc: make_policy(BASELINE, sc, config)}
         for a in sw.alphas:
             factories[f"PPO({a:g})"] = {
-                s: (lambda sc, _a=a, _s=s: PPO.load(policy_file(_a, params.alpha, sw.warm_start, sc.fleet, _s), sc))
+                s: Reads(lambda sc, _a=a, _s=s: PPO.load(policy_file(_a, params.alpha, sw.warm_start, sc.fleet, _s),
+                                                          sc),
+                         lambda m, _a=a, _s=s: [str(policy_file(_a, params.alpha, sw.warm_start, m, _s))])
                 for s in seeds}
         spec = EvalSpec.from_params(params)
         runs = evaluate(scenario, [fleet], factories, spec, log=lambda m: print(m, file=sys.stderr), **fan)

@@ -12,6 +12,7 @@ a killed run, or a task whose worker died, resumes from its last checkpoint.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -166,13 +167,62 @@ def check_batch_memory(jobs: list[Job], scenarios: list, workers: int) -> None:
                  "lower ppo.episodes_per_iteration, ray.workers or sim.horizon_s")
 
 
+def _work_glob(job: Job, kind: str) -> str:
+    """The work area's entries of a job's runs of any settings: ``run`` (their folders), ``clock`` (their clocks)."""
+    stem = Path(job.work)
+    return str(stem.parent / f"{stem.name}.{kind}-*")
+
+
+def land(job: Job, files: dict[str, bytes]) -> None:
+    """Write what a job's task returned from a cluster's node into the workspace, as :func:`train_one`
+    leaves it: the run's folder and its log replaced as one set, its clock beside the work area's
+    folders, the work area's other entries of this seed (runs and clocks of settings abandoned) gone."""
+    import shutil
+
+    from common.outputs import atomic_outputs
+
+    targets = [Path(job.out)] + ([Path(job.live)] if job.live else [])
+    stem = Path(job.work)
+    with atomic_outputs(*targets, scratch=stem.parent) as temps:
+        for target, temp in zip(targets, temps):
+            temp.mkdir(parents=True)
+            for rel, data in files.items():
+                if Path(rel).is_relative_to(target):
+                    dest = temp / Path(rel).relative_to(target)
+                    dest.parent.mkdir(parents=True, exist_ok=True)
+                    dest.write_bytes(data)
+    clocks = {Path(rel): data for rel, data in files.items() if Path(rel).match(_work_glob(job, "clock"))}
+    for stale in stem.parent.glob(f"{stem.name}.run-*"):
+        shutil.rmtree(stale, ignore_errors=True)
+    for stale in stem.parent.glob(f"{stem.name}.clock-*"):
+        if stale not in clocks:
+            stale.unlink(missing_ok=True)
+    for path, data in clocks.items():
+        tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+        tmp.write_bytes(data)
+        os.replace(tmp, path)
+
+
+def task_files():
+    """What a training task reads (the demand model, a warm start's policy, the run's folder and its work
+    area's runs and clocks, to resume) and writes (the run's folder, its log, its clock), for a cluster
+    (:class:`sim.fanout.Files`)."""
+    from sim.fanout import Files
+
+    return Files(
+        inputs=lambda job: [job.model_dir, *([job.init] if job.init else []), job.out, _work_glob(job, "run"),
+                            _work_glob(job, "clock")],
+        outputs=lambda job: [job.out, *([job.live] if job.live else []), _work_glob(job, "clock")],
+        land=land)
+
+
 def run_jobs(jobs: list[Job], ray_params) -> list[dict]:
     """Check every job, then train them as Ray tasks (``ray_params``: the ``ray`` section)."""
     from sim import fanout
 
     check_batch_memory(jobs, check_jobs(jobs), ray_params.workers)
     return fanout.run(train_one, jobs, workers=ray_params.workers, address=ray_params.address,
-                      label=f"training runs ({len(jobs)})")
+                      label=f"training runs ({len(jobs)})", files=task_files())
 
 
 def report(summaries: list[dict]) -> None:

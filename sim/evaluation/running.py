@@ -30,6 +30,23 @@ PolicyFactory = Callable[[Scenario], Policy]
 
 
 @dataclass(frozen=True)
+class Reads:
+    """A policy factory and the files its policy reads at a fleet (a learned policy's weights), which a
+    task on a cluster gets shipped (:class:`sim.fanout.Files`)."""
+
+    make: PolicyFactory
+    files: Callable[[int], list[str]]
+
+    def __call__(self, scenario: Scenario) -> Policy:
+        return self.make(scenario)
+
+
+def task_reads(task) -> list[str]:
+    """The files a policy run reads: its factory's, where it names them."""
+    return task.factory.files(task.fleet) if isinstance(task.factory, Reads) else []
+
+
+@dataclass(frozen=True)
 class EvalSpec:
     """How the episodes run: which passengers, how long, how often the policies decide."""
 
@@ -77,7 +94,12 @@ def policy_factories(names: list[str], config: PolicyConfig,
 
 
 def _factory(name: str, config: PolicyConfig) -> PolicyFactory:
-    return lambda sc: make_policy(name, sc, config)
+    make = lambda sc: make_policy(name, sc, config)  # noqa: E731 (pickled into the tasks with its closure)
+    if not POLICIES[name].learned:
+        return make
+    from sim.policies.ppo import policy_path
+
+    return Reads(make, lambda fleet: [str(policy_path(config.models_dir, fleet, config.seed))])
 
 
 @dataclass(frozen=True)
@@ -134,7 +156,8 @@ def evaluate(scenario: Scenario, fleets: list[int], factories: dict, spec: EvalS
             variants = factory.items() if isinstance(factory, dict) else [(None, factory)]
             tasks += [_Task(fleet, name, s, f) for s, f in variants]
     runs = fanout.run(_run_task, tasks, workers=workers, address=address,
-                      shared=(scenario, arrivals, spec, not replayed), label=f"policy runs ({len(tasks)})")
+                      shared=(scenario, arrivals, spec, not replayed), label=f"policy runs ({len(tasks)})",
+                      files=fanout.Files(inputs=task_reads))
     for run in runs:
         results = run.results
         label = run.policy if run.seed is None else f"{run.policy}[{run.seed}]"
