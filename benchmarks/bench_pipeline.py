@@ -11,12 +11,19 @@ each month's ``in_month`` rule its own, as ``clean`` does). Prints a table;
 ``--json PATH`` also writes the figures (``clean_1_month_s``, ``duckdb_1_month_s``,
 ``clean_12_months_s``, ``duckdb_12_months_s`` and the ``*_peak_mib`` of each).
 
-    python benchmarks/bench_pipeline.py [--rows 6896317] [--months 12] [--work DIR] [--json PATH]
+    python benchmarks/bench_pipeline.py [--service yellow|fhvhv] [--rows N] [--months 12] [--work DIR] [--json PATH]
+
+``--service fhvhv`` benchmarks the sample city's High Volume FHV edition instead (``data.service:
+fhvhv``, ``--rows`` 20,000,000 a month by default, the ``clean.fhvhv`` rules on the pickup clock), beside a
+DuckDB query of those rules; the pandas reference is the yellow one only (a 24-column month of 20 million
+rows read whole would measure pandas' memory, not the rules). The HVFHV records begin in February 2019, so
+its twelve months are 2019-02 to 2020-01; their run sets ``clean.holiday_cutoff`` to 2020-12-22 (both
+``clean`` and DuckDB read it), since the default 2019-12-22 would leave January 2020 no rows.
 
 The sample months are generated once into ``--work`` (default: a temp dir;
 ``one/`` and ``months/`` under it) by the ``download`` stage's sample source,
 unless they are already there (twelve full-size months take minutes and over a gigabyte of
-disk; docs/performance.md).
+disk, 5.5 GB for HVFHV; docs/performance.md).
 """
 
 from __future__ import annotations
@@ -140,6 +147,73 @@ print("COUNTS " + json.dumps(counts))
 """
 
 
+# The DuckDB reference of the High Volume FHV rules (clean.fhvhv, pipeline.clean_fhvhv) on the sample city's
+# 24-column months, on the pickup clock: the same steps, counts and sorted columns as clean's.
+DUCKDB_FHVHV_REFERENCE = """
+import csv, json
+import duckdb
+from common.params import load
+from pipeline.schema import CleanView
+view = load(CleanView)
+p, f = view.clean, view.clean.fhvhv
+manifest = json.load(open("data/raw/manifest.json"))
+assert manifest.get("service") == "fhvhv", "not a High Volume FHV download"
+names = manifest.get("months") or [f"{manifest['year']:04d}-{manifest['month']:02d}"]
+months = [(int(m[:4]), int(m[5:7])) for m in names]
+files = ["data/raw/trips.parquet"] if len(names) == 1 else [f"data/raw/trips.parquet/{m}.parquet" for m in names]
+bounds = [(f"{y:04d}-{m:02d}-01", f"{y + m // 12:04d}-{m % 12 + 1:02d}-01") for y, m in months]
+with open("data/raw/taxi_zone_lookup.csv", newline="") as fh:
+    zones = sorted(int(r["LocationID"]) for r in csv.DictReader(fh) if r["Borough"] == "Manhattan")
+bins = view.demand.bin_seconds
+(a, b) = bins[0][0], bins[-1][1]
+ints = lambda xs: ", ".join(str(int(x)) for x in xs)
+texts = lambda xs: ", ".join("'" + x + "'" for x in xs)
+rules = [f"trip_time BETWEEN {f.trip_time_s[0]} AND {f.trip_time_s[1]}",
+         f"trip_miles BETWEEN {f.trip_miles[0]} AND {f.trip_miles[1]}",
+         f"hvfhs_license_num IN ({texts(f.companies)})"]
+if f.exclude_shared_matched:
+    rules.append("shared_match_flag <> 'Y'")
+if f.exclude_access_a_ride:
+    rules.append("access_a_ride_flag <> 'Y'")
+rules.append("pickup_datetime >= month_start AND pickup_datetime < month_end")
+steps = {
+    "window": f"(extract('epoch' FROM pickup_datetime::TIME)) >= {a} AND "
+              f"(extract('epoch' FROM pickup_datetime::TIME)) < {b}",
+    "manhattan": f"PULocationID IN ({ints(zones)}) AND DOLocationID IN ({ints(zones)})",
+    "clean": " AND ".join(rules),
+    "before_holiday": f"pickup_datetime::DATE < DATE '{p.holiday_cutoff}'",
+    "weekdays": f"isodow(pickup_datetime) - 1 IN ({ints(p.weekdays)})",
+}
+con = duckdb.connect()
+case = lambda k: "CASE filename " + " ".join(f"WHEN '{x}' THEN TIMESTAMP '{b[k]}'" for x, b in zip(files, bounds))
+listed = ", ".join(f"'{x}'" for x in files)
+con.execute(f"CREATE VIEW trips AS SELECT * EXCLUDE (filename), {case(0)} END AS month_start, "
+            f"{case(1)} END AS month_end FROM read_parquet([{listed}], filename=true)")
+conds, cols = [], []
+for name, cond in steps.items():
+    conds.append(f"({cond})")
+    cols.append(f"count(*) FILTER (WHERE {' AND '.join(conds)}) AS {name}")
+raw = con.execute("SELECT count(*) FROM trips").fetchone()[0]
+row = con.execute(f"SELECT {', '.join(cols)} FROM trips WHERE {conds[0]}").fetchone()
+counts = dict(zip(["raw", *steps], map(int, (raw, *row))))
+con.execute(f\"\"\"COPY (SELECT pickup_datetime AS pickup, dropoff_datetime AS dropoff, PULocationID::INTEGER AS PULocationID,
+    DOLocationID::INTEGER AS DOLocationID, trip_time::INTEGER AS trip_time_s, trip_miles AS trip_distance,
+    pickup_datetime::DATE AS date, isodow(pickup_datetime) - 1 AS day_of_week
+    FROM trips WHERE {' AND '.join(conds)}
+    ORDER BY pickup, PULocationID, DOLocationID, dropoff, trip_distance)
+    TO 'duckdb_clean.parquet' (FORMAT parquet, COMPRESSION zstd)\"\"\")
+print("COUNTS " + json.dumps(counts))
+"""
+
+#: What --service changes: the default rows of a month, the first of the twelve months, the DuckDB query,
+#: whether the pandas reference runs, and the params the several-month run overrides.
+SERVICES = {
+    "yellow": {"rows": 6_896_317, "first": (2019, 1), "duckdb": DUCKDB_REFERENCE, "pandas": True, "months_clean": {}},
+    "fhvhv": {"rows": 20_000_000, "first": (2019, 2), "duckdb": DUCKDB_FHVHV_REFERENCE, "pandas": False,
+              "months_clean": {"holiday_cutoff": "2020-12-22"}},
+}
+
+
 def timed(code: str) -> str:
     """``code`` wrapped to print its own wall time and peak RSS as ``BENCH {...}`` (see :data:`MEASURE`)."""
     return "import resource, time, json\nt0 = time.perf_counter()\n" + code + (
@@ -159,25 +233,31 @@ def run_measured(code: str, arg: str | None, cwd: Path) -> tuple[dict, str]:
     return stats, r.stdout
 
 
-def twelve_months(n: int) -> list[str]:
-    """``n`` months of 2019 onwards, January first (2019-01 ... 2019-12 for twelve)."""
-    return [f"{2019 + k // 12:04d}-{k % 12 + 1:02d}" for k in range(n)]
+def twelve_months(n: int, first: tuple[int, int] = (2019, 1)) -> list[str]:
+    """``n`` months from ``first`` on (2019-01 ... 2019-12 for twelve from January 2019)."""
+    start = first[0] * 12 + first[1] - 1
+    return [f"{(start + k) // 12:04d}-{(start + k) % 12 + 1:02d}" for k in range(n)]
 
 
-def prepare(work: Path, rows: int, months: list[str] | None = None, zones: bool = True) -> dict | None:
-    """Params and the sample city in ``work`` (``months``: ``data.months``, else the one default month);
-    returns the generation's figures when it had to generate."""
+def prepare(work: Path, rows: int, months: list[str] | None = None, zones: bool = True, service: str = "yellow",
+            clean: dict | None = None) -> dict | None:
+    """Params and the sample city of ``service`` in ``work`` (``months``: ``data.months``, else the one default
+    month; ``clean``: keys of the ``clean`` section to override); returns the generation's figures when it had
+    to generate."""
     work.mkdir(parents=True, exist_ok=True)
     params = yaml.safe_load((REPO / "params.yaml").read_text())
     params["data"]["source"] = "sample"
-    params["data"]["sample_rows"] = rows
+    params["data"]["service"] = service
+    params["data"]["sample_rows" if service == "yellow" else "sample_rows_fhvhv"] = rows
     params["data"]["months"] = months
+    params["clean"].update(clean or {})
     (work / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     manifest = work / "data" / "raw" / "manifest.json"
     stats = None
     have = json.loads(manifest.read_text()) if manifest.exists() else {}
-    if not (have.get("rows") == rows and have.get("months") == (months if months and len(months) > 1 else None)):
-        what = f"{len(months)} sample months" if months else "the sample month"
+    if not (have.get("rows") == rows and have.get("months") == (months if months and len(months) > 1 else None)
+            and have.get("service", "yellow") == service):
+        what = (f"{len(months)} sample months" if months else "the sample month") + f" ({service})"
         print(f"generating {what} ({rows:,} rows each) in {work} ...", file=sys.stderr)
         stats, _ = run_measured(MEASURE, "pipeline.download", work)
         print(f"  download (sample city): {stats['wall_s']:.1f} s, {stats['peak_rss_mib']:.0f} MiB", file=sys.stderr)
@@ -197,43 +277,53 @@ def ref_counts(out: str) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--rows", type=int, default=6_896_317, help="rows of each sample month")
+    ap.add_argument("--service", choices=sorted(SERVICES), default="yellow", help="data.service of the sample city")
+    ap.add_argument("--rows", type=int, default=None,
+                    help="rows of each sample month (default: yellow 6,896,317; fhvhv 20,000,000)")
     ap.add_argument("--months", type=int, default=12, help="months of the several-month run (0: none)")
     ap.add_argument("--work", type=Path, default=None, help="working directory (kept); default a temp dir")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
+    service = SERVICES[args.service]
+    rows = args.rows if args.rows is not None else service["rows"]
+    duckdb_reference = timed(service["duckdb"])
     root = args.work or Path(tempfile.mkdtemp(prefix="bench_pipeline_"))
     one, several = root / "one", root / "months"
     n = args.months
     try:
-        prepare(one, args.rows)
-        results = {"rows": args.rows, "cpu_count": os.cpu_count()}
+        prepare(one, rows, service=args.service)
+        results = {"service": args.service, "rows": rows, "cpu_count": os.cpu_count()}
         for stage in ("clean", "fit", "demand"):
             stats, _ = run_measured(MEASURE, f"pipeline.{stage}", one)
             results[stage] = stats
         ours = funnel_counts(one)
-        stats, out = run_measured(timed(PANDAS_REFERENCE), None, one)
-        results["pandas_reference_clean"] = stats
-        results["counts_agree"] = ours == ref_counts(out)
-        stats, out = run_measured(timed(DUCKDB_REFERENCE), None, one)
+        if service["pandas"]:
+            stats, out = run_measured(timed(PANDAS_REFERENCE), None, one)
+            results["pandas_reference_clean"] = stats
+            results["counts_agree"] = ours == ref_counts(out)
+        stats, out = run_measured(duckdb_reference, None, one)
         results["duckdb_reference_clean"] = stats
         results["duckdb_counts_agree"] = ours == ref_counts(out)
         # The figures' names in the results.
         results["clean_1_month_s"], results["clean_1_month_peak_mib"] = (
             results["clean"]["wall_s"], results["clean"]["peak_rss_mib"])
         results["duckdb_1_month_s"], results["duckdb_1_month_peak_mib"] = stats["wall_s"], stats["peak_rss_mib"]
-        pandas = results["pandas_reference_clean"]
-        results["speedup_clean_vs_pandas"] = pandas["wall_s"] / results["clean"]["wall_s"]
-        results["rss_ratio_pandas_vs_clean"] = pandas["peak_rss_mib"] / results["clean"]["peak_rss_mib"]
+        if service["pandas"]:
+            pandas = results["pandas_reference_clean"]
+            results["speedup_clean_vs_pandas"] = pandas["wall_s"] / results["clean"]["wall_s"]
+            results["rss_ratio_pandas_vs_clean"] = pandas["peak_rss_mib"] / results["clean"]["peak_rss_mib"]
         if n > 1:
-            months = twelve_months(n)
-            generated = prepare(several, args.rows, months, zones=False)
+            months = twelve_months(n, service["first"])
+            generated = prepare(several, rows, months, zones=False, service=args.service,
+                                clean=service["months_clean"])
             results["months"] = months
+            if service["months_clean"]:
+                results["months_clean_params"] = service["months_clean"]
             if generated:
                 results["generate_months"] = generated
             clean, _ = run_measured(MEASURE, "pipeline.clean", several)
             ours = funnel_counts(several)
-            duck, out = run_measured(timed(DUCKDB_REFERENCE), None, several)
+            duck, out = run_measured(duckdb_reference, None, several)
             results[f"clean_{n}_months"], results[f"duckdb_reference_clean_{n}_months"] = clean, duck
             results[f"duckdb_{n}_months_counts_agree"] = ours == ref_counts(out)
             results[f"rows_{n}_months"] = ours["raw"]
@@ -243,9 +333,12 @@ def main() -> None:
         if args.work is None:
             shutil.rmtree(root, ignore_errors=True)
 
-    print(f"\nData stages on the sample month, {args.rows:,} rows, {os.cpu_count()} cores")
+    what = "sample month" if args.service == "yellow" else "sample month, High Volume FHV edition"
+    print(f"\nData stages on the {what}, {rows:,} rows, {os.cpu_count()} cores")
     print(f"{'stage':<24}{'wall (s)':>10}{'peak RSS (MiB)':>16}")
-    for key in ("clean", "fit", "demand", "pandas_reference_clean", "duckdb_reference_clean"):
+    keys = ("clean", "fit", "demand", *(("pandas_reference_clean",) if service["pandas"] else ()),
+            "duckdb_reference_clean")
+    for key in keys:
         print(f"{key:<24}{results[key]['wall_s']:>10.2f}{results[key]['peak_rss_mib']:>16.0f}")
     print(f"clean against DuckDB: {results['clean_1_month_s'] / results['duckdb_1_month_s']:.2f}x the time, "
           f"{results['clean_1_month_peak_mib'] / results['duckdb_1_month_peak_mib']:.2f}x the memory; "
@@ -258,11 +351,12 @@ def main() -> None:
         print(f"clean against DuckDB: {results[f'clean_{n}_months_s'] / results[f'duckdb_{n}_months_s']:.2f}x the "
               f"time, {results[f'clean_{n}_months_peak_mib'] / results[f'duckdb_{n}_months_peak_mib']:.2f}x the "
               f"memory; funnel counts agree: {results[f'duckdb_{n}_months_counts_agree']}")
-    print(f"clean is {results['speedup_clean_vs_pandas']:.1f}x faster than the pandas reference, "
-          f"with {results['rss_ratio_pandas_vs_clean']:.1f}x less memory; funnel counts agree: {results['counts_agree']}")
+    if service["pandas"]:
+        print(f"clean is {results['speedup_clean_vs_pandas']:.1f}x faster than the pandas reference, "
+              f"with {results['rss_ratio_pandas_vs_clean']:.1f}x less memory; funnel counts agree: "
+              f"{results['counts_agree']}")
     if args.json:
         args.json.write_text(json.dumps(results, indent=2) + "\n")
-
 
 if __name__ == "__main__":
     main()
