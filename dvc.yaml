@@ -557,6 +557,7 @@ stages:
       - common/contracts/readings.py
       - common/contracts/sweep.py
       - common/contracts/training.py
+      - common/contracts/waits.py
       - common/paper.py
       - reports/__init__.py
       - reports/figures.py
@@ -572,6 +573,8 @@ stages:
       - results/evaluate/sample_paths.npz
       - results/sweep/metrics.json
       - results/readings/backpressure.json
+      # the observed wait to pickup, beside the simulated waits (on the HVFHV request clock)
+      - results/clean/waits.json
       - models/ppo
       - models/sweep
       - dvclive/train

@@ -7,7 +7,7 @@ before the request), the mean, the quantiles :data:`QUANTILES` and a histogram o
 up to :data:`MAX_S` (the last bin holds everything beyond), so that a reader adds zones up (the network's,
 the model's) without the trips. Any other run writes the document without zones, saying why (the file is a
 DVC output of every run). :func:`write` is the one writer (``pipeline.clean``), :func:`read` the one reader
-(the fits report, ``demand``).
+(the fits report, per zone; the results report, the model's zones beside the simulated waits).
 """
 
 from __future__ import annotations

@@ -414,4 +414,17 @@ def test_the_hvfhv_sample_city_on_the_request_clock_runs_through_the_pipeline(tm
     fits = (root / "reports/fits.html").read_text()
     assert "High Volume FHV" in fits and '<h2 id="waits">' in fits and "synthetic" in fits
     assert (root / "reports/results.html").stat().st_size > 10_000
+    # the companies' own waits beside the simulated ones: the model zones' mean of waits.json, every policy
+    results = (root / "reports/results.html").read_text()
+    section = results[results.index('<h2 id="observed">'):]
+    assert '<a href="#observed">' in results and "these observed waits are synthetic" in section
+    met = json.loads((root / "results/evaluate/metrics.json").read_text())
+    zones = {z["LocationID"]: z for z in json.loads((root / "results/clean/waits.json").read_text())["zones"]}
+    model = [zones[z] for z in met["settings"]["zones"] if z in zones and zones[z]["waits"]]
+    mean_min = sum(z["mean_s"] * z["waits"] for z in model) / sum(z["waits"] for z in model) / 60
+    assert f"<b>{mean_min:,.2f} min</b> on average from request" in section
+    for fleet, fm in met["fleets"].items():
+        assert f"fleet {fleet}: policy" in section
+        for name, m in fm.items():
+            assert f"{m['avg_wait_min'] / mean_min:,.2f}×" in section, name
     assert "up to date" in dvc("status", cwd=root).stdout
