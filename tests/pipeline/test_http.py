@@ -28,6 +28,16 @@ HTML = b"<!DOCTYPE html><html><body><h1>Service temporarily unavailable</h1></bo
 
 
 # ---------------------------------------------------------------------- server
+class _Server(ThreadingHTTPServer):
+    def handle_error(self, request, client_address) -> None:
+        # A client the tests make hang up mid-request (the download's timeouts and retries) is expected:
+        # socketserver would print its traceback into the suite's output, after the test has ended.
+        import sys
+
+        if not isinstance(sys.exc_info()[1], (ConnectionResetError, BrokenPipeError)):
+            super().handle_error(request, client_address)
+
+
 class _Handler(BaseHTTPRequestHandler):
     protocol_version = "HTTP/1.1"  # keep-alive, as real servers; a cut must close the socket
 
@@ -98,7 +108,7 @@ class FileServer:
         self.log: list[tuple[str, str | None, str]] = []
         self.stall_s = 1.0
         self._lock = threading.Lock()
-        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), _Handler)
+        self.httpd = _Server(("127.0.0.1", 0), _Handler)
         self.httpd.daemon_threads = True
         self.httpd.owner = self
         self.port = self.httpd.server_address[1]
