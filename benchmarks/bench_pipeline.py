@@ -84,6 +84,32 @@ df[m].to_parquet("pandas_clean.parquet")
 print("COUNTS " + json.dumps(counts))
 """
 
+# What both DuckDB references end with, once they have their months' ``files`` and ``bounds``, the funnel's
+# ``steps`` (SQL conditions, in clean's order) and the columns ``kept`` (SQL, clean's names): one view over
+# the months' files, the count after each step, the rows kept written sorted as clean sorts them.
+_DUCKDB_FUNNEL = """
+con = duckdb.connect()
+# All files in one read_parquet (as a glob would); each row's month from its file.
+case = lambda k: "CASE filename " + " ".join(f"WHEN '{x}' THEN TIMESTAMP '{b[k]}'" for x, b in zip(files, bounds))
+listed = ", ".join(f"'{x}'" for x in files)
+con.execute(f"CREATE VIEW trips AS SELECT * EXCLUDE (filename), {case(0)} END AS month_start, "
+            f"{case(1)} END AS month_end FROM read_parquet([{listed}], filename=true)")
+conds, cols = [], []
+for name, cond in steps.items():
+    conds.append(f"({cond})")
+    cols.append(f"count(*) FILTER (WHERE {' AND '.join(conds)}) AS {name}")
+# The window first (about 4% of the rows), as clean does: FILTER clauses over every row would
+# evaluate every rule on all of them (4.6x slower at twelve months).
+raw = con.execute("SELECT count(*) FROM trips").fetchone()[0]
+row = con.execute(f"SELECT {', '.join(cols)} FROM trips WHERE {conds[0]}").fetchone()
+counts = dict(zip(["raw", *steps], map(int, (raw, *row))))
+con.execute(f\"\"\"COPY (SELECT {kept} FROM trips WHERE {' AND '.join(conds)}
+    ORDER BY pickup, PULocationID, DOLocationID, dropoff, trip_distance)
+    TO 'duckdb_clean.parquet' (FORMAT parquet, COMPRESSION zstd)\"\"\")
+print("COUNTS " + json.dumps(counts))
+"""
+
+
 # The DuckDB reference (the tool users would otherwise pick): the same rules in one SQL
 # query over the same parquet files (one per month, each with its own month for the in_month rule),
 # the same funnel counts, the same columns written sorted the same way.
@@ -122,29 +148,10 @@ steps = {
     "before_holiday": f"tpep_pickup_datetime::DATE < DATE '{p.holiday_cutoff}'",
     "weekdays": f"isodow(tpep_pickup_datetime) - 1 IN ({ints(p.weekdays)})",
 }
-con = duckdb.connect()
-# All files in one read_parquet (as a glob would); each row's month from its file.
-case = lambda k: "CASE filename " + " ".join(f"WHEN '{f}' THEN TIMESTAMP '{b[k]}'" for f, b in zip(files, bounds))
-listed = ", ".join(f"'{f}'" for f in files)
-con.execute(f"CREATE VIEW trips AS SELECT * EXCLUDE (filename), {case(0)} END AS month_start, "
-            f"{case(1)} END AS month_end FROM read_parquet([{listed}], filename=true)")
-conds, cols = [], []
-for name, cond in steps.items():
-    conds.append(f"({cond})")
-    cols.append(f"count(*) FILTER (WHERE {' AND '.join(conds)}) AS {name}")
-# The window first (about 4% of the rows), as clean does: FILTER clauses over every row would
-# evaluate every rule on all of them (4.6x slower at twelve months).
-raw = con.execute("SELECT count(*) FROM trips").fetchone()[0]
-row = con.execute(f"SELECT {', '.join(cols)} FROM trips WHERE {conds[0]}").fetchone()
-counts = dict(zip(["raw", *steps], map(int, (raw, *row))))
-con.execute(f\"\"\"COPY (SELECT tpep_pickup_datetime AS pickup, tpep_dropoff_datetime AS dropoff, PULocationID,
+kept = \"\"\"tpep_pickup_datetime AS pickup, tpep_dropoff_datetime AS dropoff, PULocationID,
     DOLocationID, date_diff('second', tpep_pickup_datetime, tpep_dropoff_datetime) AS trip_time_s, trip_distance,
-    tpep_pickup_datetime::DATE AS date, isodow(tpep_pickup_datetime) - 1 AS day_of_week
-    FROM trips WHERE {' AND '.join(conds)}
-    ORDER BY pickup, PULocationID, DOLocationID, dropoff, trip_distance)
-    TO 'duckdb_clean.parquet' (FORMAT parquet, COMPRESSION zstd)\"\"\")
-print("COUNTS " + json.dumps(counts))
-"""
+    tpep_pickup_datetime::DATE AS date, isodow(tpep_pickup_datetime) - 1 AS day_of_week\"\"\"
+""" + _DUCKDB_FUNNEL
 
 
 # The DuckDB reference of the High Volume FHV rules (clean.fhvhv, pipeline.clean_fhvhv) on the sample city's
@@ -184,26 +191,10 @@ steps = {
     "before_holiday": f"pickup_datetime::DATE < DATE '{p.holiday_cutoff}'",
     "weekdays": f"isodow(pickup_datetime) - 1 IN ({ints(p.weekdays)})",
 }
-con = duckdb.connect()
-case = lambda k: "CASE filename " + " ".join(f"WHEN '{x}' THEN TIMESTAMP '{b[k]}'" for x, b in zip(files, bounds))
-listed = ", ".join(f"'{x}'" for x in files)
-con.execute(f"CREATE VIEW trips AS SELECT * EXCLUDE (filename), {case(0)} END AS month_start, "
-            f"{case(1)} END AS month_end FROM read_parquet([{listed}], filename=true)")
-conds, cols = [], []
-for name, cond in steps.items():
-    conds.append(f"({cond})")
-    cols.append(f"count(*) FILTER (WHERE {' AND '.join(conds)}) AS {name}")
-raw = con.execute("SELECT count(*) FROM trips").fetchone()[0]
-row = con.execute(f"SELECT {', '.join(cols)} FROM trips WHERE {conds[0]}").fetchone()
-counts = dict(zip(["raw", *steps], map(int, (raw, *row))))
-con.execute(f\"\"\"COPY (SELECT pickup_datetime AS pickup, dropoff_datetime AS dropoff, PULocationID::INTEGER AS PULocationID,
+kept = \"\"\"pickup_datetime AS pickup, dropoff_datetime AS dropoff, PULocationID::INTEGER AS PULocationID,
     DOLocationID::INTEGER AS DOLocationID, trip_time::INTEGER AS trip_time_s, trip_miles AS trip_distance,
-    pickup_datetime::DATE AS date, isodow(pickup_datetime) - 1 AS day_of_week
-    FROM trips WHERE {' AND '.join(conds)}
-    ORDER BY pickup, PULocationID, DOLocationID, dropoff, trip_distance)
-    TO 'duckdb_clean.parquet' (FORMAT parquet, COMPRESSION zstd)\"\"\")
-print("COUNTS " + json.dumps(counts))
-"""
+    pickup_datetime::DATE AS date, isodow(pickup_datetime) - 1 AS day_of_week\"\"\"
+""" + _DUCKDB_FUNNEL
 
 #: What --service changes: the default rows of a month, the first of the twelve months, the DuckDB query,
 #: whether the pandas reference runs, and the params the several-month run overrides.
