@@ -88,8 +88,6 @@ def train_one(job: Job, _shared=None) -> dict:
     """
     import contextlib
 
-    import shutil
-
     from common.outputs import atomic_outputs, move_into
     from sim.policies import PolicyConfig
     from sim.policies.maxweight import MaxWeight
@@ -130,12 +128,7 @@ def train_one(job: Job, _shared=None) -> dict:
             live.end()
         if not in_place:
             move_into(work, temps[-1])
-    # Partial runs of this seed under settings since abandoned can never be swapped in now, nor their clocks read.
-    for stale in scratch.glob(f"{Path(job.work).name}.run-*"):
-        shutil.rmtree(stale, ignore_errors=True)
-    for stale in scratch.glob(f"{Path(job.work).name}.clock-*"):
-        if stale != contract.clock_file(job.work, digest):
-            stale.unlink(missing_ok=True)
+    forget_abandoned(job, keep={contract.clock_file(job.work, digest)})
     summary["wall_s"] = time.perf_counter() - t0
     summary["job"] = {"fleet": job.fleet, "alpha": job.alpha, "seed": job.seed}
     return summary
@@ -173,12 +166,23 @@ def _work_glob(job: Job, kind: str) -> str:
     return str(stem.parent / f"{stem.name}.{kind}-*")
 
 
+def forget_abandoned(job: Job, keep: set[Path]) -> None:
+    """Remove the work area's partial runs of this seed and its clocks other than ``keep``: once a run has
+    landed, those of settings since abandoned can never be swapped in, nor their clocks read."""
+    import shutil
+
+    stem = Path(job.work)
+    for stale in stem.parent.glob(f"{stem.name}.run-*"):
+        shutil.rmtree(stale, ignore_errors=True)
+    for stale in stem.parent.glob(f"{stem.name}.clock-*"):
+        if stale not in keep:
+            stale.unlink(missing_ok=True)
+
+
 def land(job: Job, files: dict[str, bytes]) -> None:
     """Write what a job's task returned from a cluster's node into the workspace, as :func:`train_one`
     leaves it: the run's folder and its log replaced as one set, its clock beside the work area's
     folders, the work area's other entries of this seed (runs and clocks of settings abandoned) gone."""
-    import shutil
-
     from common.outputs import atomic_outputs
 
     targets = [Path(job.out)] + ([Path(job.live)] if job.live else [])
@@ -192,11 +196,7 @@ def land(job: Job, files: dict[str, bytes]) -> None:
                     dest.parent.mkdir(parents=True, exist_ok=True)
                     dest.write_bytes(data)
     clocks = {Path(rel): data for rel, data in files.items() if Path(rel).match(_work_glob(job, "clock"))}
-    for stale in stem.parent.glob(f"{stem.name}.run-*"):
-        shutil.rmtree(stale, ignore_errors=True)
-    for stale in stem.parent.glob(f"{stem.name}.clock-*"):
-        if stale not in clocks:
-            stale.unlink(missing_ok=True)
+    forget_abandoned(job, keep=set(clocks))
     for path, data in clocks.items():
         tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
         tmp.write_bytes(data)
@@ -242,6 +242,7 @@ def write_clock_table(jobs: list[Job], path: Path) -> None:
     (:data:`common.contracts.curves.CLOCK_TABLE`), from each run's log and clock record. A log, not an
     output: it differs run to run, so DVC does not track it and git ignores it."""
     from common.contracts import curves
+    from common.errors import UserError
     from sim.ppo.checkpoint import settings_digest
 
     runs: dict[int, dict[int, dict]] = {}
@@ -250,7 +251,12 @@ def write_clock_table(jobs: list[Job], path: Path) -> None:
         files = contract.RunFiles(Path(job.out))
         if not job.live or not files.config.is_file():
             continue
-        clock = contract.read_clock(contract.clock_file(job.work, settings_digest(contract.read_config(files.config))))
+        record = contract.clock_file(job.work, settings_digest(contract.read_config(files.config)))
+        try:
+            clock = contract.read_clock(record)
+        except UserError as exc:  # a log: the stage's outputs are written, the chart lacks this run's times
+            print(f"{exc}; its run has no wall times in {path}", file=sys.stderr)
+            clock = {}
         run_curves = contract.read_curves(Path(job.live))
         steps = run_curves.get("val_avg_wait_min", ([], []))[0]
         known = [(s, contract.elapsed(clock, s + 1)) for s in steps]

@@ -30,15 +30,17 @@ distances). Each t_ij is perturbed by a fixed eps_ij with sum over any plan
 < 1, which keeps every cheapest plan cheapest but makes the optimum unique, so
 the answer depends neither on HiGHS's pivoting nor on batching.
 
-Solver. ``scipy.optimize.milp`` (HiGHS). The episodes of a batch that need a
+Solver. HiGHS through its own Python binding (``highspy``), one solver object
+per policy that every decision reuses: scipy's ``milp`` wrapper costs about
+1 ms per call whatever the program's size, more than HiGHS's solve of a
+20-zone program (docs/performance.md). The episodes of a batch that need a
 solve at the same decision step go into one block-diagonal program (their
-blocks are independent, so its optimum is each block's optimum): scipy's
-wrapper costs more per call than HiGHS itself (docs/performance.md). The constraint matrix is a network
+blocks are independent, so its optimum is each block's optimum). The constraint matrix is a network
 matrix (totally unimodular: substitute z_i = sum_j y_ij and each column has
 one +1 in a balance row and one in a definition row), so every basic optimal
 solution of the LP relaxation is integral; we solve the relaxation first
 (much faster than HiGHS's MIP driver), check integrality, and re-solve with
-``integrality=1`` if any entry is fractional (counted as
+every column integer if any entry is fractional (counted as
 ``integral_resolves``: a guard, which total unimodularity says a basic
 optimum never needs). A solver time limit (``time_limit_s``) that stops HiGHS
 with a solution keeps it (``time_limit``); one that stops it without a
@@ -51,9 +53,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar
 
+import highspy
 import numpy as np
-from scipy.optimize import Bounds, LinearConstraint, milp
-from scipy.sparse import csr_array
 
 from sim.policies.base import Decision, DecisionBatch, Policy, PolicyConfig
 from sim.scenario import Scenario
@@ -72,9 +73,9 @@ class _Program:
     I: np.ndarray  # origins of the y variables
     J: np.ndarray  # their destinations
     c: np.ndarray  # costs of y, then of the slacks
-    rows: np.ndarray
-    cols: np.ndarray
-    vals: np.ndarray
+    index: np.ndarray  # the constraint matrix column by column: each nonzero's row,
+    value: np.ndarray  # its value,
+    count: np.ndarray  # and each column's number of nonzeros
     lb: np.ndarray
     ub: np.ndarray
 
@@ -164,40 +165,75 @@ class TargetLP(Policy):
         # less than 1, so it only breaks ties between equally cheap plans (and does so generically).
         eps = self._tie[I, J] / (float(idle.sum()) + 1.0)
         c = np.concatenate([self.tt[I, J] + eps, np.full(ns, penalty)])
-        k = np.arange(nv)
         # Rows 0..n-1: balance  s_i + in_i - out_i (+ u_i) >= g_i; rows n..2n-1: out_i <= idle_i.
+        # Column y_ij: +1 in row j, -1 in row i, +1 in row n + i (rows ascending, as HiGHS stores them);
+        # column u_i: +1 in row i.
+        first_is_j = J < I
+        index = np.stack([np.minimum(I, J), np.maximum(I, J), n + I], axis=1).ravel()
+        value = np.stack([np.where(first_is_j, 1.0, -1.0), np.where(first_is_j, -1.0, 1.0), np.ones(nv)],
+                         axis=1).ravel()
         return _Program(
             idle=idle, I=I, J=J, c=c,
-            rows=np.concatenate([J, I, n + I, short]),
-            cols=np.concatenate([k, k, k, nv + np.arange(ns)]),
-            vals=np.concatenate([np.ones(nv), -np.ones(nv), np.ones(nv), np.ones(ns)]),
+            index=np.concatenate([index, short]),
+            value=np.concatenate([value, np.ones(ns)]),
+            count=np.concatenate([np.full(nv, 3), np.ones(ns, np.int64)]),
             lb=np.concatenate([target - supply, np.full(n, -np.inf)]).astype(np.float64),
             ub=np.concatenate([np.full(n, np.inf), idle]).astype(np.float64),
         )
 
-    def _milp(self, progs: list[_Program], integral: bool):
+    def __getstate__(self) -> dict:
+        # A HiGHS object does not pickle (a policy travels to Ray workers); each process makes its own.
+        return {k: v for k, v in self.__dict__.items() if k != "_highs"}
+
+    def _solver(self) -> highspy.Highs:
+        h = self.__dict__.get("_highs")
+        if h is None:
+            h = highspy.Highs()
+            h.setOptionValue("output_flag", False)
+            h.setOptionValue("threads", 1)  # the simulator owns the cores; one decision is one small program
+            h.setOptionValue("presolve", "on" if self.presolve else "off")
+            if self.time_limit_s is not None:
+                h.setOptionValue("time_limit", float(self.time_limit_s))
+            self._highs = h
+        return h
+
+    def _highs_solve(self, progs: list[_Program], integral: bool):
+        """(status, parts): status 0 optimal, 1 stopped by the time limit, 2 anything else; parts are the
+        blocks' solutions, or None without one."""
         col0 = np.cumsum([0] + [p.size for p in progs])
-        rows = np.concatenate([p.rows + 2 * self.n * q for q, p in enumerate(progs)])
-        cols = np.concatenate([p.cols + col0[q] for q, p in enumerate(progs)])
-        A = csr_array((np.concatenate([p.vals for p in progs]), (rows, cols)),
-                      shape=(2 * self.n * len(progs), col0[-1]))
-        cons = LinearConstraint(A, np.concatenate([p.lb for p in progs]), np.concatenate([p.ub for p in progs]))
-        c = np.concatenate([p.c for p in progs])
-        options = {} if self.time_limit_s is None else {"time_limit": float(self.time_limit_s)}
-        if not self.presolve:
-            options["presolve"] = False
-        res = milp(c, constraints=cons, bounds=Bounds(0, np.inf),
-                   integrality=np.ones(len(c)) if integral else None, options=options)
-        parts = None if res.x is None else [res.x[col0[q]:col0[q + 1]] for q in range(len(progs))]
-        return res.status, parts
+        inf = highspy.kHighsInf
+        lp = highspy.HighsLp()
+        lp.num_col_, lp.num_row_ = int(col0[-1]), 2 * self.n * len(progs)
+        lp.col_cost_ = np.concatenate([p.c for p in progs])
+        lp.col_lower_ = np.zeros(lp.num_col_)
+        lp.col_upper_ = np.full(lp.num_col_, inf)
+        lp.row_lower_ = np.maximum(np.concatenate([p.lb for p in progs]), -inf)
+        lp.row_upper_ = np.minimum(np.concatenate([p.ub for p in progs]), inf)
+        # Block q's rows follow the q blocks before it.
+        lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
+        lp.a_matrix_.start_ = np.concatenate([[0], np.cumsum(np.concatenate([p.count for p in progs]))])
+        lp.a_matrix_.index_ = np.concatenate([p.index + 2 * self.n * q for q, p in enumerate(progs)])
+        lp.a_matrix_.value_ = np.concatenate([p.value for p in progs])
+        if integral:
+            lp.integrality_ = [highspy.HighsVarType.kInteger] * lp.num_col_
+        h = self._solver()
+        h.passModel(lp)  # replaces the previous decision's model, basis and solution
+        h.run()
+        model = h.getModelStatus()
+        status = (0 if model == highspy.HighsModelStatus.kOptimal
+                  else 1 if model == highspy.HighsModelStatus.kTimeLimit else 2)
+        if h.getInfo().primal_solution_status != highspy.SolutionStatus.kSolutionStatusFeasible:
+            return status, None
+        x = np.asarray(h.getSolution().col_value)
+        return status, [x[col0[q]:col0[q + 1]] for q in range(len(progs))]
 
     def _solve(self, blocks: list[tuple[int, _Program]], y: np.ndarray) -> None:
-        status, parts = self._milp([p for _, p in blocks], integral=False)
+        status, parts = self._highs_solve([p for _, p in blocks], integral=False)
         for q, (b, prog) in enumerate(blocks):
             st, x = status, None if parts is None else parts[q]
             if x is not None and np.abs(x - np.rint(x)).max() > 1e-6:
                 self.counts["integral_resolves"] += 1
-                st, again = self._milp([prog], integral=True)
+                st, again = self._highs_solve([prog], integral=True)
                 x = None if again is None else again[0]
             if x is None or st not in (0, 1):
                 self.counts["failed"] += 1

@@ -65,3 +65,56 @@ def test_the_train_stage_removes_the_runs_that_are_none_of_its_jobs(tmp_path):
         assert sorted(p.name for p in root.iterdir()) == ["fleet_1000"]
         assert sorted(p.name for p in (root / "fleet_1000").iterdir()) == ["seed_0", "seed_1"]
     assert prune(jobs, [models, live]) == []
+
+
+def _run_with_a_clock(tmp_path: Path, clock_text: str):
+    """One finished-looking run (settings, a validation curve) whose clock record holds ``clock_text``."""
+    from sim.ppo.checkpoint import settings_digest
+
+    out, live, work = tmp_path / "models/ppo/fleet_9/seed_0", tmp_path / "dvclive/train/fleet_9/seed_0", \
+        tmp_path / "models/.training/ppo/fleet_9/seed_0"
+    out.mkdir(parents=True)
+    settings = {k: k for k in training.SETTINGS_KEYS}
+    training.write_config(out / training.CONFIG, settings)
+    (live / "plots/metrics").mkdir(parents=True)
+    (live / "plots/metrics/val_avg_wait_min.tsv").write_text("step\tval_avg_wait_min\n0\t2.5\n1\t1.5\n")
+    work.parent.mkdir(parents=True)
+    training.clock_file(work, settings_digest(settings)).write_text(clock_text)
+    return SimpleNamespace(out=str(out), live=str(live), work=str(work), fleet=9, seed=0)
+
+
+def test_the_wall_time_table_reads_each_runs_clock(tmp_path):
+    from sim.train import write_clock_table
+
+    job = _run_with_a_clock(tmp_path, "iteration\twall_s\tdecisions_per_s\n1\t2.0\t10\n2\t3.0\t10\n")
+    table = tmp_path / "logs/validation_by_wall_time.tsv"
+    write_clock_table([job], table)
+    # Iteration 1's validation came after 2 s of training, iteration 2's after 2 + 3 s.
+    assert table.read_text().splitlines()[1:] == ["9\tseed 0\t1\t2\t2.5\t", "9\tseed 0\t2\t5\t1.5\t"]
+
+
+def test_a_malformed_clock_leaves_its_run_out_of_the_wall_time_table_and_says_so(tmp_path, capsys):
+    """The table is a log written after the stage's outputs: a clock it cannot read costs that run's
+    wall times, in one line, never the stage."""
+    from sim.train import write_clock_table
+
+    job = _run_with_a_clock(tmp_path, "iteration\twall_s\tdecisions_per_s\n1\tsoon\t\n")
+    table = tmp_path / "logs/validation_by_wall_time.tsv"
+    write_clock_table([job], table)
+    said = capsys.readouterr().err.strip().splitlines()
+    assert len(said) == 1 and "expected an iteration" in said[0] and f"no wall times in {table}" in said[0]
+    assert table.is_file() and "seed 0" not in table.read_text()
+
+
+def test_a_landed_run_forgets_the_work_areas_partial_runs_and_other_clocks(tmp_path):
+    from sim.train import forget_abandoned
+
+    stem = tmp_path / "models/.training/ppo/fleet_9/seed_0"
+    stem.parent.mkdir(parents=True)
+    for name in ("seed_0.run-old", "seed_0.run-new", "seed_1.run-old"):
+        (stem.parent / name).mkdir()
+    for name in ("seed_0.clock-old.tsv", "seed_0.clock-new.tsv", "seed_1.clock-old.tsv"):
+        (stem.parent / name).write_text("")
+    forget_abandoned(SimpleNamespace(work=str(stem)), keep={stem.parent / "seed_0.clock-new.tsv"})
+    assert sorted(p.name for p in stem.parent.iterdir()) == [
+        "seed_0.clock-new.tsv", "seed_1.clock-old.tsv", "seed_1.run-old"]

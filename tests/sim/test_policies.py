@@ -372,3 +372,28 @@ def test_costsensitive_episodes_batched_equal_one_at_a_time():
     alone = [run_episodes(sc, pol, [a], 2000, 100)[0] for a in arr]
     assert [r.scalars() for r in batch] == [r.scalars() for r in alone]
     assert sum(r.rebalance_trips for r in batch) > 0
+
+
+@pytest.mark.parametrize("cls", [CostSensitive, FluidLP])
+def test_lp_policies_answer_alike_after_pickling_and_without_their_history(cls):
+    """A policy keeps one HiGHS object for its decisions: it must not carry one decision into the next,
+    and a pickled policy (as Ray ships it) must make its own and answer the same."""
+    import pickle
+
+    from sim.policies import DecisionBatch
+
+    sc = random_scenario(21, n=6, fleet=40, max_tt=200, rate=0.4)
+    pol = cls(sc, P.policy_config())
+    rng = np.random.default_rng(8)
+    batches = []
+    for _ in range(6):
+        v = rng.integers(0, 6, (3, 6))
+        p = np.where(v == 0, rng.integers(0, 4, (3, 6)), 0)
+        due = rng.integers(0, 3, (3, 3, 6))
+        batches.append(DecisionBatch(t=np.zeros(3), p=p, v=v, in_transit=due.sum(axis=1), due=due, fleet=40))
+    answers = [pol.decide_batch(db) for db in batches]
+    copy = pickle.loads(pickle.dumps(pol))
+    for db, y in zip(batches[::-1], answers[::-1]):
+        np.testing.assert_array_equal(copy.decide_batch(db), y)
+        np.testing.assert_array_equal(cls(sc, P.policy_config()).decide_batch(db), y)
+    assert pol.counts["solved"] > 5 and pol.counts["failed"] == 0
