@@ -192,8 +192,6 @@ class TargetLP(Policy):
             h.setOptionValue("output_flag", False)
             h.setOptionValue("threads", 1)  # the simulator owns the cores; one decision is one small program
             h.setOptionValue("presolve", "on" if self.presolve else "off")
-            if self.time_limit_s is not None:
-                h.setOptionValue("time_limit", float(self.time_limit_s))
             self._highs = h
         return h
 
@@ -218,6 +216,10 @@ class TargetLP(Policy):
             lp.integrality_ = [highspy.HighsVarType.kInteger] * lp.num_col_
         h = self._solver()
         h.passModel(lp)  # replaces the previous decision's model, basis and solution
+        if self.time_limit_s is not None:
+            # HiGHS checks its time limit against the object's run time summed over all its runs, so each
+            # solve's limit starts from where that clock stands.
+            h.setOptionValue("time_limit", h.getRunTime() + float(self.time_limit_s))
         h.run()
         model = h.getModelStatus()
         status = (0 if model == highspy.HighsModelStatus.kOptimal

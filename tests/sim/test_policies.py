@@ -397,3 +397,21 @@ def test_lp_policies_answer_alike_after_pickling_and_without_their_history(cls):
         np.testing.assert_array_equal(copy.decide_batch(db), y)
         np.testing.assert_array_equal(cls(sc, P.policy_config()).decide_batch(db), y)
     assert pol.counts["solved"] > 5 and pol.counts["failed"] == 0
+
+
+def test_costsensitives_time_limit_holds_for_each_decision_not_for_all_of_them():
+    """HiGHS measures its time limit against the solver's run time over all its runs: a policy that
+    reuses one solver must give each decision the whole limit. 0.01 s is a hundred times one of these
+    solves and far less than the hundreds of solves below take together."""
+    from sim.policies import DecisionBatch
+
+    sc = random_scenario(21, n=6, fleet=40, max_tt=200, rate=0.4)
+    pol = CostSensitive(sc, P.policy_config(costsensitive_time_limit_s=0.01))
+    rng = np.random.default_rng(9)
+    for _ in range(600):
+        v = rng.integers(0, 6, (1, 6))
+        p = np.where(v == 0, rng.integers(0, 4, (1, 6)), 0)
+        due = rng.integers(0, 3, (1, 3, 6))
+        pol.decide_batch(DecisionBatch(t=np.zeros(1), p=p, v=v, in_transit=due.sum(axis=1), due=due, fleet=40))
+    assert pol._highs.getRunTime() > 0.02  # the solves together ran past the limit
+    assert pol.counts["solved"] > 400 and pol.counts["failed"] == 0 and pol.counts["time_limit"] == 0
