@@ -246,14 +246,17 @@ def main(argv: list[str] | None = None) -> dict:
             t = best_of(lambda pol=pol: dynamics_only(pol), args.repeats)
             entry["in_kernel_us"] = max(t - none_s, 0.0) / decisions * 1e6
         s = BatchSim(sc, 1, HORIZON, INTERVAL, capacity=arr0.count)
-        s.load(0, arr0)
-        spent = 0.0
-        while not s.done.all():
-            db = decision_batch(s, max(3, getattr(pol, "due_intervals", 0)))
-            t0 = time.perf_counter()
-            y = pol.decide_batch(db)
-            spent += time.perf_counter() - t0
-            s.step(y)
+        # Twice, timing the second: the first compiles (or loads) what this path alone uses.
+        for _ in range(2):
+            pol.reset()
+            s.load(0, arr0)
+            spent = 0.0
+            while not s.done.all():
+                db = decision_batch(s, max(3, getattr(pol, "due_intervals", 0)))
+                t0 = time.perf_counter()
+                y = pol.decide_batch(db)
+                spent += time.perf_counter() - t0
+                s.step(y)
         entry["python_interface_us"] = spent / decisions * 1e6
         if pol.diagnostics():
             entry["diagnostics"] = pol.diagnostics()
