@@ -169,12 +169,12 @@ def _work_glob(job: Job, kind: str) -> str:
 def forget_abandoned(job: Job, keep: set[Path]) -> None:
     """Remove the work area's partial runs of this seed and its clocks other than ``keep``: once a run has
     landed, those of settings since abandoned can never be swapped in, nor their clocks read."""
+    import glob
     import shutil
 
-    stem = Path(job.work)
-    for stale in stem.parent.glob(f"{stem.name}.run-*"):
+    for stale in glob.glob(_work_glob(job, "run")):
         shutil.rmtree(stale, ignore_errors=True)
-    for stale in stem.parent.glob(f"{stem.name}.clock-*"):
+    for stale in map(Path, glob.glob(_work_glob(job, "clock"))):
         if stale not in keep:
             stale.unlink(missing_ok=True)
 
