@@ -44,6 +44,17 @@ def nonzero(y):
 K2 = P.policy_config(neighbors=2)
 
 
+def random_batch(rng, episodes: int, n: int, fleet: int):
+    """A DecisionBatch of ``episodes`` random states: up to 5 idle per station, passengers waiting only where
+    none are idle, up to 2 vehicles due per interval over 3 intervals."""
+    from sim.policies import DecisionBatch
+
+    v = rng.integers(0, 6, (episodes, n))
+    p = np.where(v == 0, rng.integers(0, 4, (episodes, n)), 0)
+    due = rng.integers(0, 3, (episodes, 3, n))
+    return DecisionBatch(t=np.zeros(episodes), p=p, v=v, in_transit=due.sum(axis=1), due=due, fleet=fleet)
+
+
 def test_line_neighbourhoods_used_below():
     np.testing.assert_array_equal(line(10).neighbors(2), [[1, 2], [0, 2], [1, 3], [2, 1]])
 
@@ -351,13 +362,8 @@ def test_costsensitive_batched_program_equals_one_at_a_time():
     sc = line(10, n=5, fleet=40)
     pol = CostSensitive(sc, P.policy_config())
     rng = np.random.default_rng(3)
-    from sim.policies import DecisionBatch
-
     for _ in range(10):
-        v = rng.integers(0, 6, (4, 5))
-        p = np.where(v == 0, rng.integers(0, 4, (4, 5)), 0)
-        due = rng.integers(0, 3, (4, 3, 5))
-        db = DecisionBatch(t=np.zeros(4), p=p, v=v, in_transit=due.sum(axis=1), due=due, fleet=40)
+        db = random_batch(rng, 4, 5, 40)
         together = pol.decide_batch(db)
         alone = np.stack([pol.decide(db.episode(b)) for b in range(4)])
         np.testing.assert_array_equal(together, alone)
@@ -380,17 +386,10 @@ def test_lp_policies_answer_alike_after_pickling_and_without_their_history(cls):
     and a pickled policy (as Ray ships it) must make its own and answer the same."""
     import pickle
 
-    from sim.policies import DecisionBatch
-
     sc = random_scenario(21, n=6, fleet=40, max_tt=200, rate=0.4)
     pol = cls(sc, P.policy_config())
     rng = np.random.default_rng(8)
-    batches = []
-    for _ in range(6):
-        v = rng.integers(0, 6, (3, 6))
-        p = np.where(v == 0, rng.integers(0, 4, (3, 6)), 0)
-        due = rng.integers(0, 3, (3, 3, 6))
-        batches.append(DecisionBatch(t=np.zeros(3), p=p, v=v, in_transit=due.sum(axis=1), due=due, fleet=40))
+    batches = [random_batch(rng, 3, 6, 40) for _ in range(6)]
     answers = [pol.decide_batch(db) for db in batches]
     copy = pickle.loads(pickle.dumps(pol))
     for db, y in zip(batches[::-1], answers[::-1]):
@@ -403,15 +402,10 @@ def test_costsensitives_time_limit_holds_for_each_decision_not_for_all_of_them()
     """HiGHS measures its time limit against the solver's run time over all its runs: a policy that
     reuses one solver must give each decision the whole limit. 0.01 s is a hundred times one of these
     solves and far less than the hundreds of solves below take together."""
-    from sim.policies import DecisionBatch
-
     sc = random_scenario(21, n=6, fleet=40, max_tt=200, rate=0.4)
     pol = CostSensitive(sc, P.policy_config(costsensitive_time_limit_s=0.01))
     rng = np.random.default_rng(9)
     for _ in range(600):
-        v = rng.integers(0, 6, (1, 6))
-        p = np.where(v == 0, rng.integers(0, 4, (1, 6)), 0)
-        due = rng.integers(0, 3, (1, 3, 6))
-        pol.decide_batch(DecisionBatch(t=np.zeros(1), p=p, v=v, in_transit=due.sum(axis=1), due=due, fleet=40))
+        pol.decide_batch(random_batch(rng, 1, 6, 40))
     assert pol._highs.getRunTime() > 0.02  # the solves together ran past the limit
     assert pol.counts["solved"] > 400 and pol.counts["failed"] == 0 and pol.counts["time_limit"] == 0
