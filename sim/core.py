@@ -68,7 +68,7 @@ from __future__ import annotations
 
 from operator import attrgetter
 
-from sim.jit import numba
+from sim.jit import borrow, numba
 import numpy as np
 
 from sim.arrivals import Arrivals, deadlines
@@ -80,8 +80,10 @@ from sim.state import (
 )
 
 _JIT = dict(cache=True, nogil=True, boundscheck=False)
-# Helpers that take the state tuple are inlined into their callers: a call that passes
-# the tuple costs two reference-count updates per array, more than a whole step.
+# Helpers that take the state tuple are inlined into their callers, and the entry points
+# (advance, load_episode, due_buckets, and the episode loops of sim.runner and sim.ppo.rollout)
+# borrow the tuple first (sim.jit.borrow): every binding of an owned array costs two atomic
+# reference-count updates, and the inlined helpers bind all of the state's arrays at every step.
 _INLINE = dict(_JIT, inline="always")
 
 
@@ -417,6 +419,7 @@ def advance(st, net, y, clip, status):
     ``status[b]`` receives check_action's code (0 for a finished episode); an invalid
     decision is not applied unless ``clip``.
     """
+    st, net = borrow(st), borrow(net)
     n = st.v.shape[1]
     asked = np.empty(n, np.int64)
     moves = np.empty((n * n, 3), np.int64)
@@ -436,6 +439,7 @@ def load_episode(st, net, b, time, origin, dest, v0, ab_time, ab_who, patient, k
     ``keep``: flag every passenger (``GONE``) even without deadlines (time bins).
     ``trip``: each passenger's own trip time in steps, or empty (they ride t_ij).
     """
+    st, net = borrow(st), borrow(net)
     n = st.v.shape[1]
     N = time.shape[0]
     M = ab_time.shape[0]
@@ -497,6 +501,7 @@ def due_buckets(st, net, k_intervals, out):
     Slots beyond t_max are empty, so buckets past the ring are 0. Only the nodes
     flagged in each slot's bit set are read.
     """
+    st, net = borrow(st), borrow(net)
     R = net.mask + 1
     for b in range(st.t.shape[0]):
         t = st.t[b]

@@ -33,6 +33,7 @@ import sys
 from pathlib import Path
 
 import numba
+import numba.extending
 from numba.core.caching import UserProvidedCacheLocator
 
 ROOT = Path(__file__).resolve().parents[1]  # this copy of the project
@@ -70,6 +71,48 @@ def configure() -> None:
 
 
 
+def _without_owner(context, builder, ty, val):
+    """An array value of type ``ty`` with the same data, shape and strides and no owner (meminfo and parent
+    NULL); any other value as it is."""
+    from numba.core import types
+
+    if not isinstance(ty, types.Array):
+        return val
+    src = context.make_array(ty)(context, builder, value=val)
+    out = context.make_array(ty)(context, builder)
+    out.meminfo = context.get_constant_null(types.MemInfoPointer(types.voidptr))
+    out.parent = context.get_constant_null(types.pyobject)
+    for field in ("nitems", "itemsize", "data", "shape", "strides"):
+        setattr(out, field, getattr(src, field))
+    return out._getvalue()
+
+
+@numba.extending.intrinsic
+def borrow(typingctx, tup):
+    """``tup``, a tuple of arrays and scalars (the simulator's state), with its arrays' owners dropped.
+
+    Every binding of an array in compiled code, such as passing the state to a helper that numba inlines,
+    costs an atomic increment of its owner's reference count, and its end a decrement: for every array of
+    the state, at every level of helpers, at every decision, more than the simulation itself (see
+    docs/performance.md). An array without an owner skips both (numba's NRT_incref and NRT_decref return
+    at once on NULL). The kernels' entry points call this on the tuples they were given: their caller
+    holds the arrays for the whole call, and nothing borrowed is returned or kept.
+    """
+    from numba.core import types
+
+    if not isinstance(tup, types.BaseTuple):
+        return None
+
+    def codegen(context, builder, signature, args):
+        (val,) = args
+        out = context.get_constant_undef(tup)
+        for i, ty in enumerate(tup.types):
+            out = builder.insert_value(out, _without_owner(context, builder, ty, builder.extract_value(val, i)), i)
+        return out
+
+    return tup(tup), codegen
+
+
 class ProjectRelativeLocator(UserProvidedCacheLocator):
     """``NUMBA_CACHE_DIR/<directory inside the project, parts joined by _>`` for the project's files.
 
@@ -102,4 +145,4 @@ def one_blas_thread() -> None:
 configure()
 one_blas_thread()
 
-__all__ = ["configure", "numba"]
+__all__ = ["borrow", "configure", "numba"]

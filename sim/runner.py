@@ -16,13 +16,14 @@ import numpy as np
 
 from sim.arrivals import Arrivals
 from sim.core import BatchSim, EpisodeResult, InvalidActionError, moves_and_advance
-from sim.jit import numba
+from sim.jit import borrow, numba
 from sim.policies.base import DecisionBatch, Policy
 
 
 @numba.njit(cache=True, nogil=True)
 def _run_compiled(st, net, kernel, nbr, dist, kparams, clip, status, fleet):
     """Run every episode of the batch to its horizon under the policy kernel ``kernel``."""
+    st, net = borrow(st), borrow(net)
     B, n = st.v.shape
     k = nbr.shape[1]
     need = np.empty(n, np.int64)  # scratch: the kernels consume their copies of p and v

@@ -22,7 +22,7 @@ import numpy as np
 
 from common.contracts.demand_model import DAY_S
 from sim.core import BatchSim, due_buckets, moves_and_advance
-from sim.jit import numba
+from sim.jit import borrow, numba
 from sim.ppo import actor
 from sim.state import AB_LAST
 
@@ -107,6 +107,7 @@ def play(st, net, K, scale, time_on, day_start, horizon, dest, dpr, params, layo
     ``evmt_out``/``left_out`` (T, B), ``final_out`` (B, D) the normalised observation at the horizon
     and ``final_value`` (B,) its value (the bootstrap).
     """
+    st, net = borrow(st), borrow(net)
     B, n = st.v.shape
     D = obs_out.shape[2]
     C = dest.shape[1]
