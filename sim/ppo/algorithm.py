@@ -161,9 +161,18 @@ LEGACY_CLOCK = ("elapsed_s", "decisions_per_s")  # the wall times the history ro
 
 
 def _log_row(live, row: dict) -> None:
+    """One iteration's row into dvclive: the history files and the summary, as ``Live.next_step`` writes them.
+
+    Not ``next_step`` itself: it also builds Studio's payload every step, with or without Studio, by reading
+    the params file and every history file back, a cost that grows with the iterations logged."""
+    from dvclive.vscode import mark_dvclive_step_completed
+
     for k, v in row.items():
         live.log_metric(k, v)
-    live.next_step()
+    live.step = live.step  # the first row sets step 0, which the summary then records, as next_step does
+    live.make_summary()
+    mark_dvclive_step_completed(live.step)  # what DVC's VS Code extension watches, as next_step does
+    live.step += 1
 
 
 class Run:

@@ -135,15 +135,15 @@ def test_training_is_deterministic_and_resumes_exactly(tmp_path, scenario):
 
 
 class RecordingLive:
-    """The two DVCLive calls train() makes, recorded."""
+    """What train() asks of DVCLive (sim.ppo.algorithm._log_row: the metrics, then the step's summary), recorded."""
 
     def __init__(self):
-        self.rows, self.current = [], {}
+        self.rows, self.current, self.step = [], {}, 0
 
     def log_metric(self, name, value):
         self.current[name] = value
 
-    def next_step(self):
+    def make_summary(self):
         self.rows.append(self.current)
         self.current = {}
 
