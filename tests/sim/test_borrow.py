@@ -54,8 +54,8 @@ def test_the_state_arrays_owners_are_unchanged_by_compiled_runs():
 
 def test_no_reference_counting_of_the_state_in_the_compiled_episode_loop():
     """The optimised code of the kernel loop calls NRT_incref/NRT_decref on none of the state's arrays
-    (numba names them %arg.st.<i>): without ``borrow`` every helper it inlines counts all of them, several
-    times per decision."""
+    (numba names them %arg.st.<i>): without ``borrow`` every helper it inlines counts all of them again, at
+    every step."""
     sim, mw = _loaded(1)
     fresh = numba.njit(nogil=True)(_run_compiled.py_func)  # numba shows no code it loaded from its cache
     kparams, nbr, dist = (np.require(a, t, ("C", "W")) for a, t in (
@@ -64,6 +64,7 @@ def test_no_reference_counting_of_the_state_in_the_compiled_episode_loop():
     assert all(sim.done)
     ir = fresh.inspect_llvm(fresh.signatures[0])
     body = ir.split("\ndefine ")[1]  # the kernel itself, before its Python wrapper
+    assert "%arg.st." in body  # the naming the check below relies on
     counted = [line for line in body.splitlines() if "@NRT_incref" in line or "@NRT_decref" in line]
     assert counted, "expected the local arrays' counting"
     assert not [line for line in counted if "%arg.st." in line or "%arg.net." in line]
