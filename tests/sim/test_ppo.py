@@ -184,6 +184,9 @@ def test_train_stage_resumes_after_a_kill_and_keeps_the_previous_run_until_it_fi
                 for f in folders for p in sorted(f.rglob("*")) if p.is_file()}
 
     env = {**os.environ, "PYTHONPATH": str(REPO)}
+    # Enough iterations that the kill, 0.3 s after the new run's first checkpoint, lands before its end: a smoke
+    # iteration takes milliseconds, and 40 of them have finished within that time.
+    iterations = 300
     run = tmp_path / "killed" / f"fleet_{scenario.fleet}" / "seed_0"
     work = tmp_path / ".training" / "killed" / f"fleet_{scenario.fleet}"  # the work area, outside the outputs
     log_dir = tmp_path / "live_killed" / f"fleet_{scenario.fleet}" / "seed_0"
@@ -193,7 +196,7 @@ def test_train_stage_resumes_after_a_kill_and_keeps_the_previous_run_until_it_fi
     before = digests(tmp_path / "killed", tmp_path / "live_killed")  # the whole output trees
     assert json.loads((run / "summary.json").read_text())["state"]["iteration"] == 4
 
-    params(40)
+    params(iterations)
     proc = subprocess.Popen(cmd(tmp_path / "killed"), cwd=REPO, env=env, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
     found = []
@@ -212,7 +215,7 @@ def test_train_stage_resumes_after_a_kill_and_keeps_the_previous_run_until_it_fi
         assert len(errors) == 1 and "sim.train: stopped by SIGTERM" in errors[0], stderr[-2000:]
         assert not list(work.glob(".*.tmp*")), "the stopped run's temporaries were left behind"
     done_before = json.loads(load_checkpoint(found[0])["state"])["iteration"]
-    assert done_before < 40, "training finished before it could be killed"
+    assert done_before < iterations, "training finished before it could be killed"
     assert digests(tmp_path / "killed", tmp_path / "live_killed") == before, \
         "the killed run changed the previous run's outputs, or left files among them"
 
@@ -221,7 +224,7 @@ def test_train_stage_resumes_after_a_kill_and_keeps_the_previous_run_until_it_fi
     assert "resuming from" in rerun.stderr
     assert not list(work.glob("seed_0.run-*")), "the finished run's work folder was left behind"
     assert not list(work.glob(".*.tmp*")), "the finished run's temporaries were left behind"
-    assert json.loads((run / "summary.json").read_text())["state"]["iteration"] == 40
+    assert json.loads((run / "summary.json").read_text())["state"]["iteration"] == iterations
     clean = subprocess.run(cmd(tmp_path / "clean"), cwd=REPO, env=env, capture_output=True, text=True)
     assert clean.returncode == 0, clean.stderr[-2000:]
     wk = weights(run / "checkpoint.pt")
@@ -233,7 +236,7 @@ def test_train_stage_resumes_after_a_kill_and_keeps_the_previous_run_until_it_fi
         tsv = tmp_path / name / f"fleet_{scenario.fleet}" / "seed_0" / "plots" / "metrics" / "policy_loss.tsv"
         return [line.split("\t") for line in tsv.read_text().strip().splitlines()[1:]]
 
-    assert [int(step) for step, _ in log("live_killed")] == list(range(40))
+    assert [int(step) for step, _ in log("live_killed")] == list(range(iterations))
     assert log("live_killed") == log("live_clean")
 
 
