@@ -336,6 +336,7 @@ stages:
       - ppo.zone_embed
       - ppo.norm_obs
       - ppo.norm_reward
+      - ppo.reward_memory
       - ppo.checkpoint_every
       - ppo.validation_episodes
       - ppo.validation_seed

@@ -156,6 +156,7 @@ ppo:                               # PPO (sim/ppo); `python -m config --resolved
   zone_embed: 16                   # shared: size of a zone's query and key
   norm_obs: true                   # observations by their running mean and variance
   norm_reward: true                # rewards by the running deviation of the discounted return
+  reward_memory: 10                # iterations of returns that deviation remembers: N (older ones fade) | null, the whole run
   checkpoint_every: 10             # iterations between checkpoints and validations against MaxWeight
   validation_episodes: 4           # episodes per validation, 1 to 1000
   validation_seed: 10000           # validation passengers: seeds far from the test episodes' 0..N-1

@@ -196,7 +196,7 @@ class SweepParams(Section):
 PROFILE_KEYS = frozenset({
     "iterations", "episodes_per_iteration", "epochs", "minibatch", "lr", "anneal_lr", "gamma", "gae_lambda",
     "clip_coef", "clip_value", "ent_coef", "vf_coef", "max_grad_norm", "architecture", "hidden", "layers",
-    "zone_hidden", "zone_embed", "norm_obs",
+    "zone_hidden", "zone_embed", "norm_obs", "reward_memory",
     "norm_reward", "checkpoint_every", "validation_episodes", "validation_seed", "seeds", "device", "sweep",
 })
 
@@ -229,6 +229,9 @@ class PPOParams(Section):
     zone_embed: Annotated[int, Field(ge=1, le=1024)]  # shared: size of the query and key of a zone
     norm_obs: bool
     norm_reward: bool
+    # Iterations of returns the reward scale is estimated from: None, the whole run (CleanRL's running
+    # statistics); N, an exponential memory of about N iterations (sim/ppo/algorithm.py, scale_rewards).
+    reward_memory: PosInt | None
     checkpoint_every: PosInt  # iterations between checkpoints (and validation against MaxWeight)
     validation_episodes: Annotated[int, Field(ge=1, le=1000)]
     validation_seed: Seed

@@ -94,18 +94,24 @@ def iteration_uniforms(seed: int, iteration: int, shape: tuple[int, ...]) -> np.
     return np.random.default_rng(np.random.SeedSequence([seed, 104_729, iteration])).random(shape)
 
 
-def scale_rewards(rew: np.ndarray, gamma: float, rms: RunningMeanStd) -> np.ndarray:
+def scale_rewards(rew: np.ndarray, gamma: float, rms: RunningMeanStd, memory: float = np.inf) -> np.ndarray:
     """Each decision's reward over the running deviation of the discounted return (updated by each step's
-    returns in turn, as they come), clipped to [-10, 10]."""
+    returns in turn, as they come), clipped to [-10, 10].
+
+    ``memory`` caps the statistics' count (in returns): each new step's returns then weigh at least
+    B / memory, so older returns fade exponentially and the deviation follows the policy's current scale.
+    Without a cap the first iterations' returns are never forgotten: a policy whose episode cost falls
+    thirtyfold (the whole network's) goes on dividing its rewards by its random start's deviation.
+    """
     out = np.empty_like(rew)
     stats = np.array([float(rms.mean), float(rms.var), float(rms.count)])
-    _scale_rewards(rew.astype(np.float64), gamma, np.zeros(rew.shape[1]), out, stats)
+    _scale_rewards(rew.astype(np.float64), gamma, np.zeros(rew.shape[1]), out, stats, float(memory))
     rms.mean, rms.var, rms.count = (np.asarray(x) for x in stats)
     return out
 
 
 @numba.njit(cache=True, nogil=True)
-def _scale_rewards(rew, gamma, ret, out, stats):
+def _scale_rewards(rew, gamma, ret, out, stats, memory):
     """:func:`scale_rewards` in compiled code: ``stats`` (mean, var, count) is RunningMeanStd's state."""
     T, B = rew.shape
     for t in range(T):
@@ -123,7 +129,7 @@ def _scale_rewards(rew, gamma, ret, out, stats):
         delta = m - mean
         stats[0] = mean + delta * B / total
         stats[1] = (var * count + v * B + delta * delta * count * B / total) / total
-        stats[2] = total
+        stats[2] = min(total, memory)
         scale = np.sqrt(stats[1] + 1e-8)
         for b in range(B):
             out[t, b] = min(max(np.float32(rew[t, b]) / scale, -10.0), 10.0)
@@ -263,7 +269,8 @@ class Run:
         raw = self.enc.reward(played.queue, played.evmt, played.left)  # (T, B), unscaled
         rew = raw.astype(np.float32)
         if self.ret_rms is not None:
-            rew = scale_rewards(rew, cfg.gamma, self.ret_rms)
+            memory = np.inf if cfg.reward_memory is None else cfg.reward_memory * T * B
+            rew = scale_rewards(rew, cfg.gamma, self.ret_rms, memory)
         sim = self.player.sim
         results = [sim.result(b) for b in range(B)]
         ep_info = {"r": raw.sum(axis=0), "avg_wait_min": [r.avg_wait_min for r in results],

@@ -9,7 +9,6 @@ run resumes its last checkpoint and trains nothing. The files' layout is the tra
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 import os
@@ -43,7 +42,7 @@ def run_settings(scenario, spec, config, seed: int, init: dict | None = None) ->
     trained on (:mod:`sim.policies.ppo` refuses a model whose observation differs). A warm-started
     run also records its starting policy (:func:`load_init`).
     """
-    settings = {"config": dataclasses.asdict(config), "spec": spec.kwargs(), "seed": seed, "fleet": scenario.fleet,
+    settings = {"config": config.record(), "spec": spec.kwargs(), "seed": seed, "fleet": scenario.fleet,
                 "zones": list(scenario.zone_ids), "scenario": scenario_digest(scenario)}
     if init is not None:
         settings["init"] = init

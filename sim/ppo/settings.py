@@ -41,6 +41,15 @@ class PPOConfig:
     validation_episodes: int
     validation_seed: int
     device: str = "cpu"  # where the gradient steps run (resolved from ppo.device, see resolve_device)
+    reward_memory: int | None = None  # iterations the reward scale remembers; None: the whole run
+
+    def record(self) -> dict:
+        """The settings as a run records them: ``reward_memory`` only when set, so that runs without it keep
+        the settings (and digests) of the runs written before it existed."""
+        out = dataclasses.asdict(self)
+        if out["reward_memory"] is None:
+            del out["reward_memory"]
+        return out
 
 
 def resolve_device(device: str) -> str:

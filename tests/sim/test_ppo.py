@@ -83,6 +83,35 @@ def test_running_mean_std_matches_numpy():
     assert np.allclose(rms.mean, x.mean(0), atol=1e-3) and np.allclose(rms.var, x.var(0), rtol=1e-3)
 
 
+def _scaled(rew, memory):
+    rms = RunningMeanStd(())
+    rms.count = np.asarray(1.0)  # a round start, so that the known answers below are exact
+    out = algorithm.scale_rewards(np.asarray(rew, np.float32), 0.0, rms, memory)
+    return out[:, 0], rms
+
+
+def test_reward_scale_known_answer_with_and_without_a_memory():
+    # One episode, gamma 0: each step's return is its reward, 2; the statistics start at mean 0, var 1, count 1.
+    # Step 0: count 1 + 1 = 2, mean 2/2 = 1, var (1 * 1 + 0 + 2**2 * 1 * 1 / 2) / 2 = 1.5.
+    # Step 1, no memory: count 3, mean 1 + 1/3, var (1.5 * 2 + 0 + 1 * 2 * 1 / 3) / 3 = 11/9.
+    # Step 1, memory 1 (the count held at 1 after step 0): count 2, mean 1.5, var (1.5 + 0 + 1 / 2) / 2 = 1.
+    out, rms = _scaled([[2.0], [2.0]], np.inf)
+    assert out == pytest.approx([2 / np.sqrt(1.5), 2 / np.sqrt(11 / 9)], rel=1e-6)
+    assert (float(rms.mean), float(rms.var), float(rms.count)) == pytest.approx((4 / 3, 11 / 9, 3.0))
+    out, rms = _scaled([[2.0], [2.0]], 1.0)
+    assert out == pytest.approx([2 / np.sqrt(1.5), 2 / np.sqrt(1.0)], rel=1e-6)
+    assert (float(rms.mean), float(rms.var), float(rms.count)) == pytest.approx((1.5, 1.0, 1.0))
+
+
+def test_a_reward_memory_lets_the_scale_follow_a_shrinking_return():
+    # Rewards a hundred times smaller after 50 steps, as a learning policy's costs fall: without a memory the
+    # scale stays near the first returns' deviation; with one it comes down to the new returns'.
+    rng = np.random.default_rng(0)
+    rew = np.concatenate([rng.normal(0, 100, (50, 8)), rng.normal(0, 1, (2000, 8))]).astype(np.float32)
+    recent = [np.abs(algorithm.scale_rewards(rew, 0.0, RunningMeanStd(()), m)[-100:]).mean() for m in (np.inf, 8 * 50)]
+    assert recent[0] < 0.1 < 0.5 < recent[1]
+
+
 @pytest.fixture(scope="module")
 def scenario():
     return random_scenario(3, n=4, fleet=40, max_tt=300, rate=0.05)
