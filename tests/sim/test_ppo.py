@@ -112,6 +112,16 @@ def test_a_reward_memory_lets_the_scale_follow_a_shrinking_return():
     assert recent[0] < 0.1 < 0.5 < recent[1]
 
 
+def test_a_run_records_its_reward_memory_only_when_set(scenario):
+    # Runs without a memory keep the settings, and so the digests, of the runs written before it existed.
+    from sim.ppo.checkpoint import run_settings
+
+    without, d0 = run_settings(scenario, SPEC, dataclasses.replace(SMOKE, reward_memory=None), 0)
+    with_, d10 = run_settings(scenario, SPEC, dataclasses.replace(SMOKE, reward_memory=10), 0)
+    assert "reward_memory" not in without["config"] and with_["config"]["reward_memory"] == 10
+    assert d0 != d10
+
+
 @pytest.fixture(scope="module")
 def scenario():
     return random_scenario(3, n=4, fleet=40, max_tt=300, rate=0.05)

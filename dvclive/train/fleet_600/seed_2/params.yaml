@@ -23,6 +23,7 @@ checkpoint_every: 10
 validation_episodes: 4
 validation_seed: 10000
 device: cpu
+reward_memory: 10
 alpha: 10.0
 neighbors: min(30, n-1)
 dispatch_ratio: 1.0
