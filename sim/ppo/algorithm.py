@@ -9,9 +9,10 @@ One iteration:
    seed and the iteration number (:func:`iteration_seed`), played together in compiled code by the
    policy (:mod:`sim.ppo.rollout`: no Python between decisions), its draws from uniforms of the same
    seeds, so a run resumed from a checkpoint continues exactly as if it had not stopped.
-   Observations are normalised by their running mean and variance, rewards scaled by the running
-   deviation of the discounted return (the rewards span five orders of magnitude across the paper's
-   alphas). The log-probabilities of the actions taken and the values are then computed by torch,
+   Observations are normalised by their running mean and variance, rewards scaled by the deviation
+   of the discounted return over about the last ``ppo.reward_memory`` iterations (the rewards span five
+   orders of magnitude across the paper's alphas, and a learning policy's fall by one or two:
+   :func:`scale_rewards`). The log-probabilities of the actions taken and the values are then computed by torch,
    for the whole batch at once.
 2. **Advantages**: generalised advantage estimation with the value of the final observation
    bootstrapped at the horizon: the episode is *truncated* there, not terminated (the SMDP has no
@@ -98,8 +99,8 @@ def scale_rewards(rew: np.ndarray, gamma: float, rms: RunningMeanStd, memory: fl
     """Each decision's reward over the running deviation of the discounted return (updated by each step's
     returns in turn, as they come), clipped to [-10, 10].
 
-    ``memory`` caps the statistics' count (in returns): each new step's returns then weigh at least
-    B / memory, so older returns fade exponentially and the deviation follows the policy's current scale.
+    ``memory`` caps the statistics' count (in returns): each new step's B returns then weigh at least
+    B / (memory + B) of the estimate, so older returns fade exponentially and the deviation follows the policy's current scale.
     Without a cap the first iterations' returns are never forgotten: a policy whose episode cost falls
     thirtyfold (the whole network's) goes on dividing its rewards by its random start's deviation.
     """
