@@ -101,8 +101,8 @@ def scale_rewards(rew: np.ndarray, gamma: float, rms: RunningMeanStd, memory: fl
 
     ``memory`` caps the statistics' count (in returns): each new step's B returns then weigh at least
     B / (memory + B) of the estimate, so older returns fade exponentially and the deviation follows the policy's current scale.
-    Without a cap the first iterations' returns are never forgotten: a policy whose episode cost falls
-    thirtyfold (the whole network's) goes on dividing its rewards by its random start's deviation.
+    Without a cap the first iterations' returns are never forgotten: a policy whose costs fall by orders
+    of magnitude as it learns goes on dividing its rewards by its random start's deviation.
     """
     out = np.empty_like(rew)
     stats = np.array([float(rms.mean), float(rms.var), float(rms.count)])
