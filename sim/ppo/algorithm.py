@@ -12,8 +12,8 @@ One iteration:
    Observations are normalised by their running mean and variance, rewards scaled by the deviation
    of the discounted return over about the last ``ppo.reward_memory`` iterations (the rewards span five
    orders of magnitude across the paper's alphas, and a learning policy's fall by one or two:
-   :func:`scale_rewards`). The log-probabilities of the actions taken and the values are then computed by torch,
-   for the whole batch at once.
+   :func:`scale_rewards`). The log-probabilities of the actions taken and the values are then
+   computed by torch, for the whole batch at once.
 2. **Advantages**: generalised advantage estimation with the value of the final observation
    bootstrapped at the horizon: the episode is *truncated* there, not terminated (the SMDP has no
    terminal state), see :func:`gae`.
@@ -100,7 +100,8 @@ def scale_rewards(rew: np.ndarray, gamma: float, rms: RunningMeanStd, memory: fl
     returns in turn, as they come), clipped to [-10, 10].
 
     ``memory`` caps the statistics' count (in returns): each new step's B returns then weigh at least
-    B / (memory + B) of the estimate, so older returns fade exponentially and the deviation follows the policy's current scale.
+    B / (memory + B) of the estimate, so older returns fade exponentially and the deviation follows
+    the policy's current scale.
     Without a cap the first iterations' returns are never forgotten: a policy whose costs fall by orders
     of magnitude as it learns goes on dividing its rewards by its random start's deviation.
     """
